@@ -699,8 +699,16 @@ mod tests {
                 peak_intensity: 255,
             });
         }
-        let s =
-            detect_markers(&irf, &df, &camera(), &volume(), &cfg, &mut scratch, &mut out).unwrap();
+        let s = detect_markers(
+            &irf,
+            &df,
+            &camera(),
+            &volume(),
+            &cfg,
+            &mut scratch,
+            &mut out,
+        )
+        .unwrap();
         assert!(s.observation_overflow);
         assert_eq!(out.overflowed(), 1);
     }
@@ -745,7 +753,15 @@ mod tests {
         let mut scratch = DetectScratch::new();
         let mut out = Observations::new();
         let cfg = DetectorConfig::default();
-        let e = detect_markers(&irf, &df, &camera(), &volume(), &cfg, &mut scratch, &mut out);
+        let e = detect_markers(
+            &irf,
+            &df,
+            &camera(),
+            &volume(),
+            &cfg,
+            &mut scratch,
+            &mut out,
+        );
         assert!(matches!(
             e,
             Err(DetectError::Frame(FrameError::SizeMismatch { .. }))
@@ -759,7 +775,15 @@ mod tests {
         let s2 = FrameSize::new(W as u16, H as u16).unwrap();
         let irf = IrFrame::new(s2, &full).unwrap();
         let df = DepthFrame::new(s2, 1.0, &fulld).unwrap();
-        let e = detect_markers(&irf, &df, &camera(), &volume(), &bad, &mut scratch, &mut out);
+        let e = detect_markers(
+            &irf,
+            &df,
+            &camera(),
+            &volume(),
+            &bad,
+            &mut scratch,
+            &mut out,
+        );
         assert!(matches!(e, Err(DetectError::BadConfig(_))));
     }
 }

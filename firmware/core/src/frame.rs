@@ -58,7 +58,10 @@ pub enum FrameError {
     /// The pixel buffer does not hold width x height pixels.
     BufferLength { expected: usize, actual: usize },
     /// The IR and depth frames, or a frame and the intrinsics, differ in size.
-    SizeMismatch { expected: FrameSize, actual: FrameSize },
+    SizeMismatch {
+        expected: FrameSize,
+        actual: FrameSize,
+    },
     /// The depth scale is not a positive finite number of millimetres per unit.
     BadDepthUnits,
     /// Focal lengths must be positive and finite, the principal point finite.
@@ -139,7 +142,11 @@ pub struct DepthFrame<'a> {
 
 impl<'a> DepthFrame<'a> {
     /// `depth_units_mm` is the depth scale: millimetres per unit (1.0 for the D415 default).
-    pub fn new(size: FrameSize, depth_units_mm: f32, pixels: &'a [u16]) -> Result<Self, FrameError> {
+    pub fn new(
+        size: FrameSize,
+        depth_units_mm: f32,
+        pixels: &'a [u16],
+    ) -> Result<Self, FrameError> {
         check_len(size, pixels.len())?;
         if !(depth_units_mm.is_finite() && depth_units_mm > 0.0) {
             return Err(FrameError::BadDepthUnits);
@@ -197,7 +204,11 @@ impl Intrinsics {
             && self.fy > 0.0
             && self.ppx.is_finite()
             && self.ppy.is_finite();
-        if ok { Ok(()) } else { Err(FrameError::BadIntrinsics) }
+        if ok {
+            Ok(())
+        } else {
+            Err(FrameError::BadIntrinsics)
+        }
     }
 
     /// Paper Eq. 1 without the pose: the camera-frame point (mm) at pixel `pixel` and depth
@@ -245,7 +256,11 @@ impl CameraModel {
             return Err(FrameError::BadPose);
         }
         let m = world_from_camera.matrix3;
-        let (x, y, z) = (Vec3::from(m.x_axis), Vec3::from(m.y_axis), Vec3::from(m.z_axis));
+        let (x, y, z) = (
+            Vec3::from(m.x_axis),
+            Vec3::from(m.y_axis),
+            Vec3::from(m.z_axis),
+        );
         let orthonormal = (x.length_squared() - 1.0).abs() < 1e-3
             && (y.length_squared() - 1.0).abs() < 1e-3
             && (z.length_squared() - 1.0).abs() < 1e-3
@@ -380,13 +395,25 @@ mod tests {
         assert!(CameraModel::new(0, intr(), ok).is_ok());
         let mut nan = ok;
         nan.translation.x = f32::NAN;
-        assert_eq!(CameraModel::new(0, intr(), nan).err(), Some(FrameError::BadPose));
+        assert_eq!(
+            CameraModel::new(0, intr(), nan).err(),
+            Some(FrameError::BadPose)
+        );
         let scaled = Affine3A::from_mat3(Mat3::from_diagonal(Vec3::splat(2.0)));
-        assert_eq!(CameraModel::new(0, intr(), scaled).err(), Some(FrameError::BadPose));
+        assert_eq!(
+            CameraModel::new(0, intr(), scaled).err(),
+            Some(FrameError::BadPose)
+        );
         let mirrored = Affine3A::from_mat3(Mat3::from_diagonal(Vec3::new(1.0, 1.0, -1.0)));
-        assert_eq!(CameraModel::new(0, intr(), mirrored).err(), Some(FrameError::BadPose));
+        assert_eq!(
+            CameraModel::new(0, intr(), mirrored).err(),
+            Some(FrameError::BadPose)
+        );
         let bad_k = Intrinsics { fx: 0.0, ..intr() };
-        assert_eq!(CameraModel::new(0, bad_k, ok).err(), Some(FrameError::BadIntrinsics));
+        assert_eq!(
+            CameraModel::new(0, bad_k, ok).err(),
+            Some(FrameError::BadIntrinsics)
+        );
     }
 
     #[test]

@@ -177,8 +177,8 @@ mod tests {
 
     #[test]
     fn degenerate_and_bad_input() {
-        let one = Normalization::from_points([Vec3::new(5.0, 5.0, 5.0)], &Default::default())
-            .unwrap();
+        let one =
+            Normalization::from_points([Vec3::new(5.0, 5.0, 5.0)], &Default::default()).unwrap();
         assert!((one.normalize(Vec3::new(5.0, 5.0, 5.0)) - Vec3::splat(0.5)).length() < 1e-6);
         assert!(one.scale.is_finite());
         assert_eq!(

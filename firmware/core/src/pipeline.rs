@@ -1,0 +1,152 @@
+//! The per-frame-set stages around the model, composed over caller-owned state:
+//! detect every camera -> fuse -> T_N -> render the two views. Decoding runs after the model
+//! (see [`crate::decode`]). One [`CloudPipeline`] is allocated at start-up (box it: ~0.5 MB)
+//! and reused for every frame set.
+
+use heapless::Vec as HVec;
+
+use crate::detect::{
+    DetectError, DetectScratch, DetectStats, DetectorConfig, Observations, detect_markers,
+};
+use crate::frame::{CameraModel, CaptureVolume, DepthFrame, IrFrame};
+use crate::fuse::{FuseStats, FusionConfig, MAX_CLOUD_POINTS, RawCloud, fuse_observations};
+use crate::normalize::{Normalization, NormalizationConfig};
+use crate::render::{RenderScratch, RenderStats, ViewMaps, render_views};
+
+/// Settings of every stage.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PipelineConfig {
+    pub detector: DetectorConfig,
+    pub fusion: FusionConfig,
+    pub normalization: NormalizationConfig,
+}
+
+/// What happened to one camera's frames in a frame set.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum CameraOutcome {
+    /// No frames from this camera slot.
+    #[default]
+    Absent,
+    Detected(DetectStats),
+    /// The frames failed the checks (wrong size, bad config); the others were still used.
+    Failed(DetectError),
+}
+
+/// What happened to one frame set.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameSetStats {
+    /// Per camera slot (by position in the input list).
+    pub cameras: [CameraOutcome; 8],
+    pub fuse: FuseStats,
+    pub render: RenderStats,
+    /// The cloud was empty (nothing seen): no T_N, the views are all background.
+    pub empty: bool,
+}
+
+/// One camera's contribution to a frame set.
+#[derive(Clone, Copy, Debug)]
+pub struct CameraInput<'a> {
+    pub camera: &'a CameraModel,
+    pub ir: IrFrame<'a>,
+    pub depth: DepthFrame<'a>,
+}
+
+/// The state of the stages around the model.
+#[derive(Debug)]
+pub struct CloudPipeline {
+    pub config: PipelineConfig,
+    pub volume: CaptureVolume,
+    detect_scratch: DetectScratch,
+    render_scratch: RenderScratch,
+    observations: Observations,
+    cloud: RawCloud,
+    normalized: HVec<glam::Vec3, MAX_CLOUD_POINTS>,
+    normalization: Option<Normalization>,
+    views: ViewMaps,
+}
+
+impl CloudPipeline {
+    pub fn new(config: PipelineConfig, volume: CaptureVolume) -> Self {
+        Self {
+            config,
+            volume,
+            detect_scratch: DetectScratch::new(),
+            render_scratch: RenderScratch::new(),
+            observations: Observations::new(),
+            cloud: RawCloud::new(),
+            normalized: HVec::new(),
+            normalization: None,
+            views: ViewMaps::new(),
+        }
+    }
+
+    /// Runs detection on each camera's frames (at most 8), fuses, normalizes and renders.
+    /// A camera whose frames fail the checks is marked [`CameraOutcome::Failed`] in the
+    /// stats; the other cameras' observations are still fused.
+    pub fn process(&mut self, inputs: &[CameraInput<'_>]) -> FrameSetStats {
+        let mut stats = FrameSetStats::default();
+        self.observations.clear();
+        for (slot, input) in inputs.iter().enumerate().take(8) {
+            stats.cameras[slot] = match detect_markers(
+                &input.ir,
+                &input.depth,
+                input.camera,
+                &self.volume,
+                &self.config.detector,
+                &mut self.detect_scratch,
+                &mut self.observations,
+            ) {
+                Ok(s) => CameraOutcome::Detected(s),
+                Err(e) => CameraOutcome::Failed(e),
+            };
+        }
+        stats.fuse = fuse_observations(
+            self.observations.as_slice(),
+            &self.config.fusion,
+            &mut self.cloud,
+        );
+        self.normalize_and_render(&mut stats);
+        stats
+    }
+
+    /// T_N and the views of the current cloud (also for clouds set with [`Self::cloud_mut`]).
+    pub fn normalize_and_render(&mut self, stats: &mut FrameSetStats) {
+        self.normalized.clear();
+        // Empty is the only error possible here (fusion emits finite points, the config is
+        // validated on use); either way the views stay background and the set is flagged.
+        self.normalization = Normalization::from_points(
+            self.cloud.points().iter().map(|p| p.position_world_mm),
+            &self.config.normalization,
+        )
+        .ok();
+        stats.empty = self.normalization.is_none();
+        if let Some(n) = self.normalization {
+            for p in self.cloud.points() {
+                // Capacity equals the cloud's: cannot fail.
+                let _ = self.normalized.push(n.normalize(p.position_world_mm));
+            }
+        }
+        stats.render = render_views(&self.normalized, &mut self.render_scratch, &mut self.views);
+    }
+
+    pub fn observations(&self) -> &Observations {
+        &self.observations
+    }
+
+    pub fn cloud(&self) -> &RawCloud {
+        &self.cloud
+    }
+
+    pub fn cloud_mut(&mut self) -> &mut RawCloud {
+        &mut self.cloud
+    }
+
+    /// T_N of the last frame set (`None` when its cloud was empty).
+    pub fn normalization(&self) -> Option<&Normalization> {
+        self.normalization.as_ref()
+    }
+
+    pub fn views(&self) -> &ViewMaps {
+        &self.views
+    }
+}

@@ -1,0 +1,90 @@
+//! Shared helpers of democap's end-to-end tests and benchmarks: run the simulated rig
+//! through the core's pipeline and score the result.
+#![allow(clippy::panic, reason = "test support: a panic here is a failed test, with its message")]
+
+use std::sync::Arc;
+
+use democap_core::body::MARKER_COUNT;
+use democap_core::pipeline::{
+    CameraInput, CameraOutcome, CloudPipeline, FrameSetStats, PipelineConfig,
+};
+use democap_core::ports::{CameraSource, Trigger};
+use democap_sim::eval::{CloudMatch, match_cloud};
+use democap_sim::{MotionSource, NoiseConfig, RigConfig, SimRig};
+use glam::Vec3;
+
+/// The default rig with the given noise and seed.
+pub fn rig(noise: NoiseConfig, seed: u64, motion: Arc<dyn MotionSource>) -> SimRig {
+    let mut cfg = match RigConfig::default_rig() {
+        Ok(c) => c,
+        Err(e) => panic!("default rig: {e}"),
+    };
+    cfg.noise = noise;
+    cfg.seed = seed;
+    match SimRig::new(cfg, motion) {
+        Ok(r) => r,
+        Err(e) => panic!("rig: {e}"),
+    }
+}
+
+/// The pipeline for a rig (boxed: it is large).
+pub fn pipeline(rig: &SimRig) -> Box<CloudPipeline> {
+    Box::new(CloudPipeline::new(PipelineConfig::default(), rig.volume))
+}
+
+/// Fires one pulse, renders every camera and runs the pipeline on the frames.
+pub fn step(rig: &mut SimRig, pipe: &mut CloudPipeline) -> FrameSetStats {
+    if let Err(e) = rig.trigger.fire() {
+        panic!("trigger: {e}");
+    }
+    let models = rig.camera_models();
+    let mut frames = Vec::with_capacity(rig.cameras.len());
+    for cam in rig.cameras.iter_mut() {
+        match cam.next_frame() {
+            Ok(f) => frames.push(f),
+            Err(e) => panic!("camera: {e}"),
+        }
+    }
+    let inputs: Vec<CameraInput<'_>> = frames
+        .iter()
+        .zip(models.iter())
+        .map(|(f, m)| CameraInput {
+            camera: m,
+            ir: f.ir,
+            depth: f.depth,
+        })
+        .collect();
+    let stats = pipe.process(&inputs);
+    for (slot, c) in stats.cameras.iter().enumerate() {
+        if let CameraOutcome::Failed(e) = c {
+            panic!("pipeline, camera slot {slot}: {e}");
+        }
+    }
+    stats
+}
+
+/// True markers of the last frame set: those of the first camera (all cameras share the
+/// mid-exposure time unless trigger jitter is on, where they differ by microseconds).
+pub fn truth(rig: &SimRig) -> [Vec3; MARKER_COUNT] {
+    rig.cameras[0].truth().markers_world_mm
+}
+
+/// Scores the pipeline's cloud against the truth with a gate of `gate_mm`.
+pub fn score(rig: &SimRig, pipe: &CloudPipeline, gate_mm: f32) -> CloudMatch {
+    match_cloud(
+        &truth(rig),
+        &rig.observable(),
+        pipe.cloud().points(),
+        gate_mm,
+    )
+}
+
+/// Percentile (0..=100) of a sample, by nearest rank; NaN for an empty one.
+pub fn percentile(values: &mut [f32], p: f32) -> f32 {
+    if values.is_empty() {
+        return f32::NAN;
+    }
+    values.sort_unstable_by(f32::total_cmp);
+    let rank = ((p / 100.0) * (values.len() - 1) as f32).round() as usize;
+    values[rank.min(values.len() - 1)]
+}
