@@ -5,10 +5,8 @@
 use std::sync::Arc;
 
 use democap_core::body::MARKER_COUNT;
-use democap_core::pipeline::{
-    CameraInput, CameraOutcome, CloudPipeline, FrameSetStats, PipelineConfig,
-};
-use democap_core::ports::{CameraSource, Trigger};
+use democap_core::pipeline::{CameraOutcome, CloudPipeline, FrameSetStats, PipelineConfig};
+use democap_core::ports::Trigger;
 use democap_sim::eval::{CloudMatch, match_cloud};
 use democap_sim::{MotionSource, NoiseConfig, RigConfig, SimRig};
 use glam::Vec3;
@@ -32,32 +30,17 @@ pub fn pipeline(rig: &SimRig) -> Box<CloudPipeline> {
     Box::new(CloudPipeline::new(PipelineConfig::default(), rig.volume))
 }
 
-/// Fires one pulse, renders every camera and runs the pipeline on the frames.
+/// Fires one pulse and runs the pipeline on every camera's frames; panics if a camera
+/// failed (tests expect all four).
 pub fn step(rig: &mut SimRig, pipe: &mut CloudPipeline) -> FrameSetStats {
     if let Err(e) = rig.trigger.fire() {
         panic!("trigger: {e}");
     }
     let models = rig.camera_models();
-    let mut frames = Vec::with_capacity(rig.cameras.len());
-    for cam in rig.cameras.iter_mut() {
-        match cam.next_frame() {
-            Ok(f) => frames.push(f),
-            Err(e) => panic!("camera: {e}"),
-        }
-    }
-    let inputs: Vec<CameraInput<'_>> = frames
-        .iter()
-        .zip(models.iter())
-        .map(|(f, m)| CameraInput {
-            camera: m,
-            ir: f.ir,
-            depth: f.depth,
-        })
-        .collect();
-    let stats = pipe.process(&inputs);
-    for (slot, c) in stats.cameras.iter().enumerate() {
-        if let CameraOutcome::Failed(e) = c {
-            panic!("pipeline, camera slot {slot}: {e}");
+    let stats = pipe.capture_and_process(&mut rig.cameras, &models);
+    for (slot, c) in stats.cameras.iter().take(models.len()).enumerate() {
+        if !matches!(c, CameraOutcome::Detected(_)) {
+            panic!("pipeline, camera slot {slot}: {c:?}");
         }
     }
     stats

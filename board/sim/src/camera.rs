@@ -105,6 +105,7 @@ pub struct SimCamera {
     motion: Arc<dyn MotionSource>,
     pulses: Arc<PulseBoard>,
     last_pulse: Option<u64>,
+    delivered_pulse: Option<u64>,
     rng: Rng,
     gauss: Arc<[f32]>,
     background_depth_mm: Vec<f32>,
@@ -166,6 +167,7 @@ impl SimCamera {
             motion,
             pulses,
             last_pulse: None,
+            delivered_pulse: None,
             rng,
             gauss,
             background_depth_mm: vec![0.0; n],
@@ -592,17 +594,15 @@ impl SimCamera {
         })
     }
 
-    /// Renders the latest pulse on the board if it has not been rendered yet.
-    fn ready_pulse(&mut self) -> Result<(), SimError> {
+    /// Renders the latest pulse on the board if it has not been rendered yet; the next
+    /// [`CameraSource::next_frame`] then lends that frame without rendering again.
+    pub fn render_latest(&mut self) -> Result<(), SimError> {
         let pulse = self.pulses.latest().ok_or(SimError::NoPulse {
             camera_id: self.model.id(),
         })?;
-        if self.last_pulse == Some(pulse.index) {
-            return Err(SimError::NoPulse {
-                camera_id: self.model.id(),
-            });
+        if self.last_pulse != Some(pulse.index) {
+            self.render(pulse);
         }
-        self.render(pulse);
         Ok(())
     }
 }
@@ -618,8 +618,16 @@ impl CameraSource for SimCamera {
         *self.model.intrinsics()
     }
 
+    /// The frame of the latest pulse, once per pulse; rendered here unless
+    /// [`SimCamera::render_latest`] already did.
     fn next_frame(&mut self) -> Result<CameraFrame<'_>, SimError> {
-        self.ready_pulse()?;
+        self.render_latest()?;
+        if self.delivered_pulse == self.last_pulse {
+            return Err(SimError::NoPulse {
+                camera_id: self.model.id(),
+            });
+        }
+        self.delivered_pulse = self.last_pulse;
         self.frame()
     }
 }

@@ -9,6 +9,7 @@ use crate::detect::{
     DetectError, DetectScratch, DetectStats, DetectorConfig, Observations, detect_markers,
 };
 use crate::frame::{CameraModel, CaptureVolume, DepthFrame, IrFrame};
+use crate::ports::{CameraFrame, CameraSource, Error, ErrorKind};
 use crate::fuse::{FuseStats, FusionConfig, MAX_CLOUD_POINTS, RawCloud, fuse_observations};
 use crate::normalize::{Normalization, NormalizationConfig};
 use crate::render::{RenderScratch, RenderStats, ViewMaps, render_views};
@@ -30,6 +31,8 @@ pub enum CameraOutcome {
     Detected(DetectStats),
     /// The frames failed the checks (wrong size, bad config); the others were still used.
     Failed(DetectError),
+    /// The camera delivered nothing (timeout, gone, corrupt frame).
+    Unavailable(ErrorKind),
 }
 
 /// What happened to one frame set.
@@ -106,6 +109,53 @@ impl CloudPipeline {
             &mut self.cloud,
         );
         self.normalize_and_render(&mut stats);
+        stats
+    }
+
+    /// Takes the next frame of each camera (`models[i]` is camera `i`'s calibration) and
+    /// processes the set. A camera that delivers nothing is marked
+    /// [`CameraOutcome::Unavailable`] and the set goes on without it.
+    pub fn capture_and_process<C: CameraSource>(
+        &mut self,
+        cameras: &mut [C],
+        models: &[CameraModel],
+    ) -> FrameSetStats {
+        let mut frames: HVec<(usize, CameraFrame<'_>), 8> = HVec::new();
+        let mut unavailable = [None; 8];
+        for (slot, cam) in cameras.iter_mut().enumerate().take(8) {
+            match cam.next_frame() {
+                // Capacity 8 and at most 8 cameras: cannot fail.
+                Ok(f) => {
+                    let _ = frames.push((slot, f));
+                }
+                Err(e) => unavailable[slot] = Some(e.kind()),
+            }
+        }
+        let mut inputs: HVec<CameraInput<'_>, 8> = HVec::new();
+        let mut slots = [0usize; 8];
+        for (slot, f) in frames.iter() {
+            let Some(camera) = models.get(*slot) else {
+                unavailable[*slot] = Some(ErrorKind::Other);
+                continue;
+            };
+            slots[inputs.len()] = *slot;
+            let _ = inputs.push(CameraInput {
+                camera,
+                ir: f.ir,
+                depth: f.depth,
+            });
+        }
+        let by_input = self.process(&inputs);
+        let mut stats = by_input;
+        stats.cameras = [CameraOutcome::Absent; 8];
+        for (i, outcome) in by_input.cameras.iter().take(inputs.len()).enumerate() {
+            stats.cameras[slots[i]] = *outcome;
+        }
+        for (slot, kind) in unavailable.iter().enumerate() {
+            if let Some(kind) = kind {
+                stats.cameras[slot] = CameraOutcome::Unavailable(*kind);
+            }
+        }
         stats
     }
 
