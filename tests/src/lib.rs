@@ -1,6 +1,11 @@
 //! Shared helpers of democap's end-to-end tests and benchmarks: run the simulated rig
 //! through the core's pipeline and score the result.
-#![allow(clippy::panic, reason = "test support: a panic here is a failed test, with its message")]
+#![allow(
+    clippy::panic,
+    reason = "test support: a panic here is a failed test, with its message"
+)]
+
+pub mod reference;
 
 use std::sync::Arc;
 

@@ -5,7 +5,10 @@
 //!
 //! A counting global allocator counts only on a thread while that thread has switched
 //! counting on, so the test harness's own threads do not disturb the count.
-#![allow(unsafe_code, reason = "a GlobalAlloc implementation is unsafe by definition")]
+#![allow(
+    unsafe_code,
+    reason = "a GlobalAlloc implementation is unsafe by definition"
+)]
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -86,7 +89,11 @@ fn fill_heatmaps(heatmaps: &mut [f32], frame: usize) {
 
 #[test]
 fn hot_path_makes_no_allocation_after_warm_up() {
-    let mut r = rig(NoiseConfig::default(), 21, Arc::new(ProceduralWalk::new(21)));
+    let mut r = rig(
+        NoiseConfig::default(),
+        21,
+        Arc::new(ProceduralWalk::new(21)),
+    );
     let mut p = pipeline(&r);
     let models = r.camera_models();
     let mut heatmaps = vec![0.0f32; VIEW_COUNT * KEYPOINT_COUNT * HEATMAP_CELLS];
@@ -128,8 +135,14 @@ fn hot_path_makes_no_allocation_after_warm_up() {
     }
     assert!(decoded >= counted, "only {decoded} frame sets had a cloud");
     assert!(keypoints.iter().all(|k| k.position_world_mm.is_finite()));
-    assert_eq!(core_allocs, 0, "core stages allocated {core_allocs} times in {counted} frames");
-    assert_eq!(sim_allocs, 0, "simulated rig allocated {sim_allocs} times in {counted} frames");
+    assert_eq!(
+        core_allocs, 0,
+        "core stages allocated {core_allocs} times in {counted} frames"
+    );
+    assert_eq!(
+        sim_allocs, 0,
+        "simulated rig allocated {sim_allocs} times in {counted} frames"
+    );
 }
 
 #[test]

@@ -20,7 +20,10 @@ fn one_frame_per_pulse() {
     assert_eq!(e, SimError::NoPulse { camera_id: 0 });
     r.trigger.fire().unwrap();
     assert!(r.cameras[0].next_frame().is_ok());
-    assert!(r.cameras[0].next_frame().is_err(), "second frame for one pulse");
+    assert!(
+        r.cameras[0].next_frame().is_err(),
+        "second frame for one pulse"
+    );
     r.trigger.fire().unwrap();
     r.cameras[0].render_latest().unwrap();
     let f = r.cameras[0].next_frame().unwrap();
@@ -44,7 +47,10 @@ fn metadata_follows_each_cameras_clock() {
             let expect = mid_host_micros * (1.0 + cfg.clock_drift_ppm as f64 * 1e-6)
                 + cfg.clock_offset_micros as f64;
             let got = f.meta.mid_exposure_device_micros as f64;
-            assert!((got - expect).abs() < 200.0, "camera {i}: {got} vs {expect}");
+            assert!(
+                (got - expect).abs() < 200.0,
+                "camera {i}: {got} vs {expect}"
+            );
             assert!(f.meta.mid_exposure_device_micros > last[i] || k == 0);
             last[i] = f.meta.mid_exposure_device_micros;
         }
@@ -81,9 +87,15 @@ fn frames_look_like_a_d415_with_markers() {
     let valid_depth = f.depth.pixels().iter().filter(|d| **d != 0).count();
     assert!(drawn > 15, "{drawn} markers drawn");
     // Each drawn marker saturates a few pixels, and nothing else does.
-    assert!(saturated >= drawn * 3 && saturated <= drawn * 80, "{saturated} saturated");
+    assert!(
+        saturated >= drawn * 3 && saturated <= drawn * 80,
+        "{saturated} saturated"
+    );
     // Floor and body give depth over much of the image; the rest is out of range.
-    assert!(valid_depth > 848 * 480 / 3, "{valid_depth} valid depth pixels");
+    assert!(
+        valid_depth > 848 * 480 / 3,
+        "{valid_depth} valid depth pixels"
+    );
     let max_depth = f.depth.pixels().iter().copied().max().unwrap();
     assert!(max_depth <= 4000);
 }

@@ -9,9 +9,9 @@ use crate::detect::{
     DetectError, DetectScratch, DetectStats, DetectorConfig, Observations, detect_markers,
 };
 use crate::frame::{CameraModel, CaptureVolume, DepthFrame, IrFrame};
-use crate::ports::{CameraFrame, CameraSource, Error, ErrorKind};
 use crate::fuse::{FuseStats, FusionConfig, MAX_CLOUD_POINTS, RawCloud, fuse_observations};
 use crate::normalize::{Normalization, NormalizationConfig};
+use crate::ports::{CameraFrame, CameraSource, Error, ErrorKind};
 use crate::render::{RenderScratch, RenderStats, ViewMaps, render_views};
 
 /// Settings of every stage.

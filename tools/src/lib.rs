@@ -1,0 +1,6 @@
+//! democap's host tools. Everything the box itself runs lives below this crate (core, sim);
+//! these are the programs a developer or a training pipeline runs on a PC.
+
+pub mod golden;
+pub mod npy;
+pub mod snapshot;

@@ -1,0 +1,103 @@
+//! Writing and reading NumPy `.npy` files (format 1.0, little-endian float32, C order), so
+//! Python reads our fixtures with `numpy.load` and nothing else.
+
+/// The bytes of a `.npy` file holding `data` with `shape`.
+pub fn encode_f32(shape: &[usize], data: &[f32]) -> Result<Vec<u8>, String> {
+    let count: usize = shape.iter().product();
+    if count != data.len() {
+        return Err(format!(
+            "shape {shape:?} holds {count} values, got {}",
+            data.len()
+        ));
+    }
+    // Python tuple syntax: (3,) for one dimension, (2, 3) for more.
+    let mut dims = shape
+        .iter()
+        .map(|d| d.to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    if shape.len() == 1 {
+        dims.push(',');
+    }
+    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({dims}), }}");
+    // Magic (6) + version (2) + header length (2) + header, padded to 64 bytes with '\n' last.
+    let unpadded = 10 + header.len() + 1;
+    header.push_str(&" ".repeat((64 - unpadded % 64) % 64));
+    header.push('\n');
+    let mut out = Vec::with_capacity(10 + header.len() + 4 * data.len());
+    out.extend_from_slice(b"\x93NUMPY\x01\x00");
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    for v in data {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    Ok(out)
+}
+
+/// Shape and data of a `.npy` file written by [`encode_f32`] (or NumPy, for `<f4` C-order).
+pub fn decode_f32(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), String> {
+    if bytes.len() < 10 || &bytes[..8] != b"\x93NUMPY\x01\x00" {
+        return Err("not a version 1.0 .npy file".into());
+    }
+    let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    let header = bytes
+        .get(10..10 + header_len)
+        .and_then(|h| std::str::from_utf8(h).ok())
+        .ok_or("truncated .npy header")?;
+    if !header.contains("'descr': '<f4'") || !header.contains("'fortran_order': False") {
+        return Err(format!("unsupported .npy header {header}"));
+    }
+    let shape_text = header
+        .split("'shape': (")
+        .nth(1)
+        .and_then(|s| s.split(')').next())
+        .ok_or("no shape in .npy header")?;
+    let shape: Vec<usize> = shape_text
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<usize>()
+                .map_err(|e| format!("bad shape {shape_text}: {e}"))
+        })
+        .collect::<Result<_, _>>()?;
+    let body = &bytes[10 + header_len..];
+    let count: usize = shape.iter().product();
+    if body.len() != 4 * count {
+        return Err(format!(
+            ".npy body has {} bytes, shape {shape:?} needs {}",
+            body.len(),
+            4 * count
+        ));
+    }
+    let data = body
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    Ok((shape, data))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_header_alignment() {
+        for shape in [vec![3usize], vec![2, 3], vec![2, 4, 5]] {
+            let n: usize = shape.iter().product();
+            let data: Vec<f32> = (0..n).map(|i| i as f32 * 0.5 - 1.0).collect();
+            let bytes = encode_f32(&shape, &data).unwrap();
+            let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+            assert_eq!((10 + header_len) % 64, 0);
+            assert_eq!(bytes[10 + header_len - 1], b'\n');
+            let (s, d) = decode_f32(&bytes).unwrap();
+            assert_eq!(s, shape);
+            assert_eq!(d, data);
+        }
+        let one = encode_f32(&[3], &[1.0, 2.0, 3.0]).unwrap();
+        let text = String::from_utf8_lossy(&one[10..]);
+        assert!(text.contains("'shape': (3,)"), "{text}");
+        assert!(encode_f32(&[2, 2], &[1.0]).is_err());
+        assert!(decode_f32(b"nope").is_err());
+    }
+}
