@@ -58,33 +58,66 @@ impl fmt::Display for DecodeError {
     }
 }
 
-/// Position (x, y, z) and peak probability of one view's heatmap.
+const LANES: usize = 8;
+
+/// Cell centres (col + 0.5, row + 0.5) of the 40x40 grid, row-major.
+const fn centres(column: bool) -> [f32; HEATMAP_CELLS] {
+    let mut t = [0.0f32; HEATMAP_CELLS];
+    let mut j = 0;
+    while j < HEATMAP_CELLS {
+        let k = if column {
+            j % HEATMAP_SIZE
+        } else {
+            j / HEATMAP_SIZE
+        };
+        t[j] = k as f32 + 0.5;
+        j += 1;
+    }
+    t
+}
+
+static COL_CENTRES: [f32; HEATMAP_CELLS] = centres(true);
+static ROW_CENTRES: [f32; HEATMAP_CELLS] = centres(false);
+
+fn lane_sum(a: [f32; LANES]) -> f32 {
+    ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
+}
+
+/// Position (x, y, z) and peak probability of one view's heatmap; `None` when it holds a
+/// non-finite value (or values whose sum overflows). Sums run in 8 interleaved lanes so
+/// the compiler vectorizes them.
 pub fn decode_heatmap(h: &[f32]) -> Option<(Vec3, f32)> {
-    if h.len() != HEATMAP_CELLS {
+    let h: &[f32; HEATMAP_CELLS] = h.try_into().ok()?;
+    let mut max = [f32::NEG_INFINITY; LANES];
+    let mut raw = [0.0f32; LANES];
+    for chunk in h.chunks_exact(LANES) {
+        for l in 0..LANES {
+            max[l] = max[l].max(chunk[l]);
+            raw[l] += chunk[l];
+        }
+    }
+    let max = max.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let sum_raw = lane_sum(raw);
+    // A NaN or an infinity anywhere makes the sum non-finite.
+    if !(sum_raw.is_finite() && max.is_finite()) {
         return None;
     }
-    let mut max = f32::NEG_INFINITY;
-    let mut sum_raw = 0.0f32;
-    for &v in h {
-        if !v.is_finite() {
-            return None;
+    let mut sum = [0.0f32; LANES];
+    let mut sum_col = [0.0f32; LANES];
+    let mut sum_row = [0.0f32; LANES];
+    for ((chunk, cols), rows) in h
+        .chunks_exact(LANES)
+        .zip(COL_CENTRES.chunks_exact(LANES))
+        .zip(ROW_CENTRES.chunks_exact(LANES))
+    {
+        for l in 0..LANES {
+            let e = math::exp_fast(chunk[l] - max);
+            sum[l] += e;
+            sum_col[l] += e * cols[l];
+            sum_row[l] += e * rows[l];
         }
-        max = max.max(v);
-        sum_raw += v;
     }
-    let mut sum = 0.0f32;
-    let mut sum_col = 0.0f32;
-    let mut sum_row = 0.0f32;
-    for (row, cells) in h.chunks_exact(HEATMAP_SIZE).enumerate() {
-        let mut row_sum = 0.0f32;
-        for (col, &v) in cells.iter().enumerate() {
-            let e = math::exp(v - max);
-            row_sum += e;
-            sum_col += e * (col as f32 + 0.5);
-        }
-        sum += row_sum;
-        sum_row += row_sum * (row as f32 + 0.5);
-    }
+    let (sum, sum_col, sum_row) = (lane_sum(sum), lane_sum(sum_col), lane_sum(sum_row));
     let n = HEATMAP_SIZE as f32;
     let x = sum_col / sum / n;
     let y = 1.0 - sum_row / sum / n;

@@ -1,0 +1,47 @@
+//! democap's real hardware adapters. Each implements a port trait of `democap_core::ports`
+//! that the simulator (`democap-sim`) implements too; the pipeline never knows which it has.
+//!
+//! - [`MonotonicClock`]: the host's `CLOCK_MONOTONIC` ([`democap_core::ports::Clock`]).
+//!
+//! The D415 camera source (rusb + V4L2) and the GPIO trigger (gpiod) are the devices issue's
+//! work and land here, behind `CameraSource` and `Trigger`.
+
+use democap_core::ports::Clock;
+use rustix::time::{ClockId, clock_gettime};
+
+/// `CLOCK_MONOTONIC`, nanoseconds: the clock V4L2 buffer timestamps and the D4XX metadata
+/// use, so frame times and host times are directly comparable.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct MonotonicClock;
+
+impl Clock for MonotonicClock {
+    fn now_nanos(&self) -> u64 {
+        let t = clock_gettime(ClockId::Monotonic);
+        (t.tv_sec as u64)
+            .saturating_mul(1_000_000_000)
+            .saturating_add(t.tv_nsec as u64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn monotonic_and_in_nanoseconds() {
+        let clock = MonotonicClock;
+        let a = clock.now_nanos();
+        let start = Instant::now();
+        std::thread::sleep(Duration::from_millis(20));
+        let b = clock.now_nanos();
+        let elapsed = start.elapsed().as_nanos() as u64;
+        assert!(b > a);
+        // Within 10 ms of what std measured over the same sleep.
+        assert!(
+            (b - a).abs_diff(elapsed) < 10_000_000,
+            "{} vs {elapsed}",
+            b - a
+        );
+    }
+}
