@@ -3,4 +3,5 @@
 
 pub mod golden;
 pub mod npy;
+pub mod placement_fit;
 pub mod snapshot;

@@ -90,81 +90,6 @@ pub fn capsules(pose: &BodyPose, out: &mut [Capsule; CAPSULES.len()]) {
     }
 }
 
-/// Where a marker sits: on capsule `capsule` at fraction `t` from a to b, pushed out along
-/// `normal_body` = (forward, up, right) components. At t = 0 or 1 (an end cap) the normal
-/// is used as given; elsewhere its component along the capsule axis is removed.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct MarkerPlacement {
-    pub capsule: usize,
-    pub t: f32,
-    pub normal_body: [f32; 3],
-}
-
-const fn mp(capsule: usize, t: f32, f: f32, u: f32, r: f32) -> MarkerPlacement {
-    MarkerPlacement {
-        capsule,
-        t,
-        normal_body: [f, u, r],
-    }
-}
-
-/// Rough placement, in `democap_core::body::MARKER_LABELS` order.
-pub const MARKER_PLACEMENT: [MarkerPlacement; MARKER_COUNT] = [
-    mp(6, 1.0, 0.0, 1.0, 0.0),     // ARIEL: top of head
-    mp(3, 0.95, -1.0, 0.3, 0.0),   // C7
-    mp(3, 0.9, 1.0, 0.2, 0.0),     // CLAV
-    mp(17, 1.0, 0.0, 0.0, -1.0),   // LANK
-    mp(6, 0.5, -1.0, 0.0, -1.0),   // LBHD
-    mp(4, 0.9, -1.0, 0.5, 0.0),    // LBSH
-    mp(1, 0.2, -1.0, 0.0, -1.0),   // LBWT
-    mp(10, 0.97, -1.0, 0.0, -0.5), // LELB
-    mp(6, 0.5, 1.0, 0.0, -1.0),    // LFHD
-    mp(11, 0.5, 0.0, 0.0, -1.0),   // LFRM
-    mp(4, 0.9, 1.0, 0.5, 0.0),     // LFSH
-    mp(1, 0.2, 1.0, 0.0, -1.0),    // LFWT
-    mp(18, 0.0, -1.0, -0.3, 0.0),  // LHEL
-    mp(10, 0.97, 0.3, 0.0, 1.0),   // LIEL
-    mp(12, 0.6, 1.0, 0.0, 0.3),    // LIHAND
-    mp(11, 0.95, 1.0, 0.0, 0.0),   // LIWR
-    mp(17, 0.02, 0.0, 0.0, -1.0),  // LKNE
-    mp(17, 0.02, 0.0, 0.0, 1.0),   // LKNI
-    mp(18, 0.7, 0.0, 0.4, 1.0),    // LMT1
-    mp(18, 0.7, 0.0, 0.4, -1.0),   // LMT5
-    mp(12, 0.6, -1.0, 0.0, -0.5),  // LOHAND
-    mp(11, 0.95, -1.0, 0.0, 0.0),  // LOWR
-    mp(17, 0.5, 1.0, 0.0, -0.3),   // LSHN
-    mp(16, 0.5, 0.3, 0.0, -1.0),   // LTHI
-    mp(18, 1.0, 1.0, 0.3, 0.0),    // LTOE
-    mp(10, 0.5, -0.5, 0.0, -1.0),  // LUPA
-    mp(14, 1.0, 0.0, 0.0, 1.0),    // RANK
-    mp(6, 0.5, -1.0, 0.0, 1.0),    // RBHD
-    mp(4, 0.1, -1.0, 0.5, 0.0),    // RBSH
-    mp(1, 0.2, -1.0, 0.0, 1.0),    // RBWT
-    mp(7, 0.97, -1.0, 0.0, 0.5),   // RELB
-    mp(6, 0.5, 1.0, 0.0, 1.0),     // RFHD
-    mp(8, 0.5, 0.0, 0.0, 1.0),     // RFRM
-    mp(4, 0.1, 1.0, 0.5, 0.0),     // RFSH
-    mp(1, 0.2, 1.0, 0.0, 1.0),     // RFWT
-    mp(15, 0.0, -1.0, -0.3, 0.0),  // RHEL
-    mp(7, 0.97, 0.3, 0.0, -1.0),   // RIEL
-    mp(9, 0.6, 1.0, 0.0, -0.3),    // RIHAND
-    mp(8, 0.95, 1.0, 0.0, 0.0),    // RIWR
-    mp(14, 0.02, 0.0, 0.0, 1.0),   // RKNE
-    mp(14, 0.02, 0.0, 0.0, -1.0),  // RKNI
-    mp(15, 0.7, 0.0, 0.4, -1.0),   // RMT1
-    mp(15, 0.7, 0.0, 0.4, 1.0),    // RMT5
-    mp(9, 0.6, -1.0, 0.0, 0.5),    // ROHAND
-    mp(8, 0.95, -1.0, 0.0, 0.0),   // ROWR
-    mp(14, 0.5, 1.0, 0.0, 0.3),    // RSHN
-    mp(13, 0.5, 0.3, 0.0, 1.0),    // RTHI
-    mp(15, 1.0, 1.0, 0.3, 0.0),    // RTOE
-    mp(7, 0.5, -0.5, 0.0, 1.0),    // RUPA
-    mp(3, 0.5, 1.0, 0.0, 0.0),     // STRN
-    mp(2, 0.8, -1.0, 0.0, 0.0),    // T10
-    mp(1, 0.3, 0.0, 0.0, -1.0),    // LMWT
-    mp(1, 0.3, 0.0, 0.0, 1.0),     // RMWT
-];
-
 /// A marker's centre and outward normal (world frame).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct MarkerState {
@@ -172,26 +97,76 @@ pub struct MarkerState {
     pub normal: Vec3,
 }
 
-/// Marker centres and normals of a pose.
+/// Marker centres and normals of a pose, from the placement fitted on real Vicon data
+/// ([`crate::placement::PLACEMENT`]).
 pub fn markers(pose: &BodyPose, out: &mut [MarkerState; MARKER_COUNT]) {
-    let f = pose.forward;
-    let u = Vec3::Y;
-    let r = pose.right();
-    for (m, place) in out.iter_mut().zip(MARKER_PLACEMENT.iter()) {
-        let (a, b, radius) = CAPSULES[place.capsule];
-        let (pa, pb) = (pose.points[a], pose.points[b]);
-        let [nf, nu, nr] = place.normal_body;
-        let mut n = (f * nf + u * nu + r * nr).normalize_or(f);
-        let on_axis = pa.lerp(pb, place.t);
-        if place.t > 0.0 && place.t < 1.0 {
-            let axis = (pb - pa).normalize_or_zero();
-            let perp = n - axis * n.dot(axis);
-            n = perp.normalize_or(n);
-        }
+    let mut joints = [Vec3::ZERO; JOINT_COUNT];
+    joints.copy_from_slice(pose.joints());
+    let mut p = [Vec3::ZERO; MARKER_COUNT];
+    let mut n = [Vec3::ZERO; MARKER_COUNT];
+    crate::placement::apply(&crate::placement::PLACEMENT, &joints, &mut p, &mut n);
+    for ((m, p), n) in out.iter_mut().zip(p).zip(n) {
         *m = MarkerState {
-            position_mm: on_axis + n * (radius + MARKER_RADIUS_MM),
+            position_mm: p,
             normal: n,
         };
+    }
+}
+
+/// Smallest capsule radius after shrinking, mm.
+const MIN_CAPSULE_RADIUS_MM: f32 = 20.0;
+
+/// The capsules of a pose, each shrunk where needed so that no marker lies inside it (the
+/// suit's markers sit on the body surface; a capsule is only an approximation of it).
+pub fn capsules_around(
+    pose: &BodyPose,
+    markers: &[MarkerState; MARKER_COUNT],
+    out: &mut [Capsule; CAPSULES.len()],
+) {
+    capsules(pose, out);
+    for c in out.iter_mut() {
+        for m in markers {
+            let d = distance_to_segment(m.position_mm, c.a, c.b) - MARKER_RADIUS_MM - 1.0;
+            if d < c.radius_mm {
+                c.radius_mm = d.max(MIN_CAPSULE_RADIUS_MM);
+            }
+        }
+    }
+}
+
+/// Distance from `p` to the segment a-b.
+pub fn distance_to_segment(p: Vec3, a: Vec3, b: Vec3) -> f32 {
+    let ab = b - a;
+    let t = if ab.length_squared() > 0.0 {
+        ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    p.distance(a + ab * t)
+}
+
+impl BodyPose {
+    /// A pose from the 19 joints (mm, world): the end sites continue the head, hands by
+    /// fixed lengths, the facing direction comes from the hips and shoulders.
+    pub fn from_joints(joints: &[Vec3; JOINT_COUNT]) -> Self {
+        let mut points = [Vec3::ZERO; POINT_COUNT];
+        points[..JOINT_COUNT].copy_from_slice(joints);
+        let shoulders = (joints[joint::LEFT_ARM] + joints[joint::RIGHT_ARM]) * 0.5;
+        let head_dir = (joints[joint::HEAD] - shoulders).normalize_or(Vec3::Y);
+        points[HEAD_TOP] = joints[joint::HEAD] + head_dir * 120.0;
+        for (hand, fore, end) in [
+            (joint::RIGHT_HAND, joint::RIGHT_FORE_ARM, RIGHT_HAND_END),
+            (joint::LEFT_HAND, joint::LEFT_FORE_ARM, LEFT_HAND_END),
+        ] {
+            let d = (joints[hand] - joints[fore]).normalize_or(-Vec3::Y);
+            points[end] = joints[hand] + d * 170.0;
+        }
+        let lateral = joints[joint::LEFT_UP_LEG] - joints[joint::RIGHT_UP_LEG]
+            + (joints[joint::LEFT_ARM] - joints[joint::RIGHT_ARM]);
+        let forward = Vec3::new(lateral.x, 0.0, lateral.z)
+            .cross(Vec3::Y)
+            .normalize_or(Vec3::Z);
+        Self { points, forward }
     }
 }
 
@@ -202,7 +177,7 @@ mod tests {
     use democap_core::body::marker_index;
 
     #[test]
-    fn markers_sit_on_their_side_of_the_body() {
+    fn markers_sit_on_their_side_of_the_body_and_outside_the_capsules() {
         let walk = ProceduralWalk::new(3);
         let mut pose = BodyPose::default();
         walk.sample(0, &mut pose);
@@ -211,6 +186,10 @@ mod tests {
         let hips = pose.points[joint::HIPS];
         let right = pose.right();
         for (i, label) in democap_core::body::MARKER_LABELS.iter().enumerate() {
+            // In the real SFU data LMWT is front-centre and RMWT back-centre of the waist.
+            if *label == "LMWT" || *label == "RMWT" {
+                continue;
+            }
             let side = (m[i].position_mm - hips).dot(right);
             if label.starts_with('L') {
                 assert!(side < 0.0, "{label} is on the right ({side} mm)");
@@ -224,5 +203,31 @@ mod tests {
         assert!(m.iter().all(|x| x.position_mm.y <= top + 1e-3));
         let lank = m[marker_index("LANK").unwrap()].position_mm;
         assert!(lank.distance(pose.points[joint::LEFT_FOOT]) < 80.0);
+        let mut caps = [Capsule {
+            a: Vec3::ZERO,
+            b: Vec3::ZERO,
+            radius_mm: 0.0,
+        }; CAPSULES.len()];
+        capsules_around(&pose, &m, &mut caps);
+        for c in &caps {
+            for (i, mk) in m.iter().enumerate() {
+                let d = distance_to_segment(mk.position_mm, c.a, c.b);
+                assert!(
+                    d >= c.radius_mm + MARKER_RADIUS_MM || c.radius_mm == MIN_CAPSULE_RADIUS_MM,
+                    "marker {i} inside a capsule"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn from_joints_faces_forward() {
+        let walk = ProceduralWalk::new(4);
+        let mut pose = BodyPose::default();
+        walk.sample(123_000_000, &mut pose);
+        let mut j = [Vec3::ZERO; JOINT_COUNT];
+        j.copy_from_slice(pose.joints());
+        let rebuilt = BodyPose::from_joints(&j);
+        assert!(rebuilt.forward.dot(pose.forward) > 0.95);
     }
 }

@@ -260,7 +260,7 @@ impl SimCamera {
             body::markers(&self.poses[0], &mut self.markers[0]);
             body::markers(&self.poses[2], &mut self.markers[2]);
         }
-        body::capsules(&self.poses[1], &mut self.capsules);
+        body::capsules_around(&self.poses[1], &self.markers[1], &mut self.capsules);
         for c in self.capsules.iter_mut() {
             c.a = self.camera_from_world.transform_point3(c.a);
             c.b = self.camera_from_world.transform_point3(c.b);

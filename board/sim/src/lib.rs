@@ -17,11 +17,15 @@ use democap_core::frame::{CameraModel, CaptureVolume, FrameError};
 use democap_core::ports::{Error, ErrorKind};
 
 pub mod body;
+pub mod bvh;
 pub mod camera;
 pub mod config;
 pub mod eval;
 pub mod geometry;
+pub mod markers_file;
 pub mod motion;
+pub mod placement;
+mod placement_table;
 pub mod rng;
 pub mod trigger;
 
