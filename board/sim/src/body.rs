@@ -25,6 +25,9 @@ pub struct BodyPose {
     pub points: [Vec3; POINT_COUNT],
     /// Horizontal unit vector the body faces.
     pub forward: Vec3,
+    /// The subject's fixed marker offsets from the nominal placement, each in its parent's
+    /// bone frame, mm (see [`crate::subject`]).
+    pub marker_jitter_mm: [Vec3; MARKER_COUNT],
 }
 
 impl Default for BodyPose {
@@ -32,6 +35,7 @@ impl Default for BodyPose {
         Self {
             points: [Vec3::ZERO; POINT_COUNT],
             forward: Vec3::Z,
+            marker_jitter_mm: [Vec3::ZERO; MARKER_COUNT],
         }
     }
 }
@@ -104,7 +108,13 @@ pub fn markers(pose: &BodyPose, out: &mut [MarkerState; MARKER_COUNT]) {
     joints.copy_from_slice(pose.joints());
     let mut p = [Vec3::ZERO; MARKER_COUNT];
     let mut n = [Vec3::ZERO; MARKER_COUNT];
-    crate::placement::apply(&crate::placement::PLACEMENT, &joints, &mut p, &mut n);
+    crate::placement::apply(
+        &crate::placement::PLACEMENT,
+        &joints,
+        &pose.marker_jitter_mm,
+        &mut p,
+        &mut n,
+    );
     for ((m, p), n) in out.iter_mut().zip(p).zip(n) {
         *m = MarkerState {
             position_mm: p,
@@ -166,7 +176,11 @@ impl BodyPose {
         let forward = Vec3::new(lateral.x, 0.0, lateral.z)
             .cross(Vec3::Y)
             .normalize_or(Vec3::Z);
-        Self { points, forward }
+        Self {
+            points,
+            forward,
+            marker_jitter_mm: [Vec3::ZERO; MARKER_COUNT],
+        }
     }
 }
 

@@ -23,6 +23,7 @@ use crate::geometry::ray_capsule;
 use crate::motion::MotionSource;
 use crate::rng::Rng;
 use crate::trigger::PulseBoard;
+use crate::visibility::{MARKER_EDGE_PX, MarkerImage, Visibility, place_markers};
 
 const KIND_NONE: u8 = 0;
 const KIND_FLOOR: u8 = 1;
@@ -33,10 +34,6 @@ const Z_INVALID: f32 = -1.0;
 const FLOOR_HALF_EXTENT_MM: f32 = 3000.0;
 /// Readout plus USB transfer after the exposure ends, ns.
 const READOUT_NANOS: u64 = 8_000_000;
-/// Most sub-discs drawn along a blurred marker's streak.
-const MAX_BLUR_STEPS: usize = 16;
-/// Width of a marker disc's edge, where it falls from saturation to the background, px.
-const MARKER_EDGE_PX: f32 = 2.0;
 
 /// Length of the shared table of standard normal values the per-pixel noise is read from.
 pub const NOISE_TABLE_LEN: usize = 1 << 18;
@@ -76,18 +73,6 @@ impl Default for CameraTruth {
             ghosts: 0,
         }
     }
-}
-
-#[derive(Clone, Copy, Debug, Default)]
-struct MarkerImage {
-    /// Sub-disc centres along the streak.
-    centres: [Vec2; MAX_BLUR_STEPS],
-    steps: usize,
-    /// Saturated radius in px.
-    radius_px: f32,
-    depth_mm: f32,
-    /// Half the streak's length, px (for the overlap test).
-    half_streak_px: f32,
 }
 
 /// One simulated camera. All buffers are allocated in [`SimCamera::new`]; rendering a frame
@@ -391,107 +376,26 @@ impl SimCamera {
 
     /// Decides which markers the camera sees and where their discs go.
     fn place_markers(&mut self, blur: bool) {
-        let k = *self.model.intrinsics();
-        let nz = self.noise;
-        let cos_max = nz.marker_max_view_angle_deg.to_radians().cos();
-        let w = self.size.width() as f32;
-        let h = self.size.height() as f32;
-        let mut order = [0usize; MARKER_COUNT];
-        let mut n_visible = 0usize;
-        for i in 0..MARKER_COUNT {
-            self.truth.geometric_visible[i] = false;
-            self.truth.drawn[i] = false;
-            let m = self.markers[1][i];
-            let c = self.camera_from_world.transform_point3(m.position_mm);
-            if c.z < self.mode.min_depth_mm || c.z > self.mode.max_depth_mm {
-                continue;
-            }
-            let Some(px) = k.project(c) else { continue };
-            let r_geo = k.fx * MARKER_RADIUS_MM / c.z;
-            let r_sat = (r_geo * nz.marker_bloom).max(nz.marker_min_radius_px);
-            let margin = r_sat + MARKER_EDGE_PX + 1.0;
-            if px.x < margin || px.y < margin || px.x > w - 1.0 - margin || px.y > h - 1.0 - margin
-            {
-                continue;
-            }
-            let dist = c.length();
-            let to_camera = -c / dist;
-            let normal = self.camera_from_world.transform_vector3(m.normal);
-            if normal.dot(to_camera) < cos_max {
-                continue;
-            }
-            let dir = c / dist;
-            let hidden = self.capsules.iter().any(|cap| {
-                ray_capsule(dir, cap.a, cap.b, cap.radius_mm)
-                    .is_some_and(|t| t < dist - 0.5 * MARKER_RADIUS_MM)
-            });
-            if hidden {
-                continue;
-            }
-            self.truth.geometric_visible[i] = true;
-            let mut img = MarkerImage {
-                radius_px: r_sat,
-                depth_mm: c.z,
-                steps: 1,
-                ..MarkerImage::default()
-            };
-            img.centres[0] = px;
-            if blur {
-                let p0 = k.project(
-                    self.camera_from_world
-                        .transform_point3(self.markers[0][i].position_mm),
-                );
-                let p1 = k.project(
-                    self.camera_from_world
-                        .transform_point3(self.markers[2][i].position_mm),
-                );
-                if let (Some(p0), Some(p1)) = (p0, p1) {
-                    let len = p0.distance(p1);
-                    if len > 0.25 {
-                        let steps = ((len / 0.5).ceil() as usize + 1).min(MAX_BLUR_STEPS);
-                        for s in 0..steps {
-                            img.centres[s] = p0.lerp(p1, s as f32 / (steps - 1) as f32);
-                        }
-                        img.steps = steps;
-                        img.half_streak_px = 0.5 * len;
-                    }
-                }
-            }
-            self.images[i] = img;
-            order[n_visible] = i;
-            n_visible += 1;
-        }
-        // Nearer markers first; a disc overlapping a nearer drawn disc is hidden by it.
-        let order = &mut order[..n_visible];
-        order.sort_unstable_by(|a, b| {
-            self.images[*a]
-                .depth_mm
-                .total_cmp(&self.images[*b].depth_mm)
-        });
-        for (rank, &i) in order.iter().enumerate() {
-            let a = self.images[i];
-            let reach_a = a.radius_px + MARKER_EDGE_PX + a.half_streak_px;
-            let centre_a = a.centres[a.steps / 2];
-            let covered = order[..rank].iter().any(|&j| {
-                if !self.truth.drawn[j] {
-                    return false;
-                }
-                let b = self.images[j];
-                let reach_b = b.radius_px + MARKER_EDGE_PX + b.half_streak_px;
-                centre_a.distance(b.centres[b.steps / 2]) < reach_a + reach_b + 1.0
-            });
-            if covered {
-                continue;
-            }
-            // A miss still occludes what is behind it in the image; mark it drawn for the
-            // overlap test, then drop it.
-            self.truth.drawn[i] = true;
-        }
-        for &i in order.iter() {
-            if self.truth.drawn[i] && self.rng.chance(nz.miss_probability) {
-                self.truth.drawn[i] = false;
-            }
-        }
+        let blur = blur.then_some((&self.markers[0], &self.markers[2]));
+        let mut vis = Visibility {
+            geometric_visible: [false; MARKER_COUNT],
+            drawn: [false; MARKER_COUNT],
+            images: self.images,
+        };
+        place_markers(
+            self.model.intrinsics(),
+            &self.camera_from_world,
+            &self.mode,
+            &self.noise,
+            &self.markers[1],
+            blur,
+            &self.capsules,
+            &mut self.rng,
+            &mut vis,
+        );
+        self.truth.geometric_visible = vis.geometric_visible;
+        self.truth.drawn = vis.drawn;
+        self.images = vis.images;
     }
 
     fn draw_marker_depth(&mut self) {

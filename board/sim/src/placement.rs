@@ -142,22 +142,22 @@ pub fn bone_frames(j: &[Vec3; JOINT_COUNT]) -> Frames {
     f
 }
 
-/// Marker centres (mm) for the joints of a pose.
+/// Marker centres (mm) for the joints of a pose; `jitter_local_mm` moves each marker by a
+/// fixed amount in its parent's bone frame (a subject's suit never sits exactly the same).
 pub fn apply(
     table: &[Placement; MARKER_COUNT],
     joints: &[Vec3; JOINT_COUNT],
+    jitter_local_mm: &[Vec3; MARKER_COUNT],
     markers_mm: &mut [Vec3; MARKER_COUNT],
     normals: &mut [Vec3; MARKER_COUNT],
 ) {
     let f = bone_frames(joints);
-    for ((p, m), n) in table
-        .iter()
-        .zip(markers_mm.iter_mut())
-        .zip(normals.iter_mut())
-    {
+    for (i, p) in table.iter().enumerate() {
         let r = f.rotation[p.parent];
-        *m = f.origin[p.parent] + r * (Vec3::from(p.offset_per_bone_length) * f.scale_mm[p.parent]);
-        *n = (r * Vec3::from(p.normal_local)).normalize_or(Vec3::Y);
+        let local =
+            Vec3::from(p.offset_per_bone_length) * f.scale_mm[p.parent] + jitter_local_mm[i];
+        markers_mm[i] = f.origin[p.parent] + r * local;
+        normals[i] = (r * Vec3::from(p.normal_local)).normalize_or(Vec3::Y);
     }
 }
 
@@ -306,7 +306,7 @@ mod tests {
         table[0] = fit.placement;
         let mut m = [Vec3::ZERO; MARKER_COUNT];
         let mut n = [Vec3::ZERO; MARKER_COUNT];
-        apply(&table, &base, &mut m, &mut n);
+        apply(&table, &base, &[Vec3::ZERO; MARKER_COUNT], &mut m, &mut n);
         let mid = (base[joint::LEFT_LEG] + base[joint::LEFT_FOOT]) * 0.5;
         assert!((m[0] - (mid + Vec3::Z * 60.0)).length() < 0.05, "{}", m[0]);
         assert!((n[0] - Vec3::Z).length() < 1e-3, "{}", n[0]);
@@ -314,7 +314,7 @@ mod tests {
         let mut long = base;
         long[joint::LEFT_FOOT] =
             long[joint::LEFT_LEG] + (base[joint::LEFT_FOOT] - base[joint::LEFT_LEG]) * 2.0;
-        apply(&table, &long, &mut m, &mut n);
+        apply(&table, &long, &[Vec3::ZERO; MARKER_COUNT], &mut m, &mut n);
         let mid2 = base[joint::LEFT_LEG] + (base[joint::LEFT_FOOT] - base[joint::LEFT_LEG]);
         assert!((m[0] - (mid2 + Vec3::Z * 120.0)).length() < 0.1, "{}", m[0]);
     }

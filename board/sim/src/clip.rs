@@ -1,0 +1,81 @@
+//! Playback of recorded motion (a BVH joint track) as a [`MotionSource`], worn by a
+//! [`Subject`] and placed in the capture volume.
+
+use democap_core::body::JOINT_COUNT;
+use glam::{Quat, Vec3};
+
+use crate::body::BodyPose;
+use crate::bvh::JointTrack;
+use crate::motion::MotionSource;
+use crate::subject::Subject;
+
+/// A clip played by a subject: rotated about Y by `yaw` and moved so that the clip's mean
+/// hips position lands on `centre_mm` (horizontally).
+#[derive(Clone, Debug)]
+pub struct ClipMotion {
+    track: JointTrack,
+    subject: Subject,
+    rotation: Quat,
+    translation: Vec3,
+}
+
+impl ClipMotion {
+    pub fn new(track: JointTrack, subject: Subject, yaw: f32, centre_mm: Vec3) -> Self {
+        let n = track.len().max(1) as f32;
+        let mean = track
+            .joints_mm
+            .iter()
+            .map(|j| j[democap_core::body::joint::HIPS])
+            .sum::<Vec3>()
+            / n;
+        let rotation = Quat::from_rotation_y(yaw);
+        let mean_rotated = rotation * Vec3::new(mean.x, 0.0, mean.z);
+        let translation = Vec3::new(
+            centre_mm.x - mean_rotated.x,
+            0.0,
+            centre_mm.z - mean_rotated.z,
+        );
+        Self {
+            track,
+            subject,
+            rotation,
+            translation,
+        }
+    }
+
+    pub fn duration_secs(&self) -> f64 {
+        self.track.len().saturating_sub(1) as f64 * self.track.frame_time_secs
+    }
+
+    pub fn subject(&self) -> &Subject {
+        &self.subject
+    }
+
+    /// The subject's 19 joints at `time_secs` (linear between frames, clamped to the clip).
+    pub fn joints_at(&self, time_secs: f64, out: &mut [Vec3; JOINT_COUNT]) {
+        let n = self.track.len();
+        if n == 0 {
+            *out = [Vec3::ZERO; JOINT_COUNT];
+            return;
+        }
+        let f = (time_secs / self.track.frame_time_secs).clamp(0.0, (n - 1) as f64);
+        let i = f.floor() as usize;
+        let k = (i + 1).min(n - 1);
+        let a = (f - i as f64) as f32;
+        let mut src = [Vec3::ZERO; JOINT_COUNT];
+        for (j, s) in src.iter_mut().enumerate() {
+            let p = self.track.joints_mm[i][j].lerp(self.track.joints_mm[k][j], a);
+            *s = self.rotation * p + self.translation;
+        }
+        self.subject.apply(&src, out);
+    }
+}
+
+impl MotionSource for ClipMotion {
+    fn sample(&self, time_nanos: u64, out: &mut BodyPose) {
+        let mut j = [Vec3::ZERO; JOINT_COUNT];
+        self.joints_at(time_nanos as f64 * 1e-9, &mut j);
+        *out = BodyPose::from_joints(&j);
+        out.marker_jitter_mm = self.subject.marker_jitter_mm;
+    }
+}
