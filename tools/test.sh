@@ -11,7 +11,9 @@ echo "== the core builds for a bare target (no_std, no alloc)"
 cargo build -p democap-core --target thumbv7em-none-eabihf --locked
 echo "== crate map"
 tools/check-deps.sh
-echo "== NumPy reference against the golden vectors"
-.venv/bin/python -m unittest discover -s tools/python -v
+echo "== Python: NumPy reference against the golden vectors, a dataset split read by NumPy"
+cargo run --locked -q -p democap-tools --bin democap-dataset -- \
+    --split val --limit-clips 2 --out target/test-datasets --force
+DEMOCAP_DATASET_DIR=target/test-datasets/val .venv/bin/python -m unittest discover -s tools/python -v
 echo "== Rust tests"
 cargo test --workspace --locked

@@ -1,8 +1,43 @@
 //! Writing and reading NumPy `.npy` files (format 1.0, little-endian float32, C order), so
 //! Python reads our fixtures with `numpy.load` and nothing else.
 
+/// An element type the writer knows.
+pub trait Element: Copy {
+    /// NumPy's dtype string.
+    const DESCR: &'static str;
+    fn write_le(self, out: &mut Vec<u8>);
+}
+
+impl Element for f32 {
+    const DESCR: &'static str = "<f4";
+    fn write_le(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+}
+
+impl Element for i32 {
+    const DESCR: &'static str = "<i4";
+    fn write_le(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+}
+
+impl Element for i64 {
+    const DESCR: &'static str = "<i8";
+    fn write_le(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+}
+
+impl Element for u8 {
+    const DESCR: &'static str = "|u1";
+    fn write_le(self, out: &mut Vec<u8>) {
+        out.push(self);
+    }
+}
+
 /// The bytes of a `.npy` file holding `data` with `shape`.
-pub fn encode_f32(shape: &[usize], data: &[f32]) -> Result<Vec<u8>, String> {
+pub fn encode<T: Element>(shape: &[usize], data: &[T]) -> Result<Vec<u8>, String> {
     let count: usize = shape.iter().product();
     if count != data.len() {
         return Err(format!(
@@ -19,19 +54,27 @@ pub fn encode_f32(shape: &[usize], data: &[f32]) -> Result<Vec<u8>, String> {
     if shape.len() == 1 {
         dims.push(',');
     }
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({dims}), }}");
+    let mut header = format!(
+        "{{'descr': '{}', 'fortran_order': False, 'shape': ({dims}), }}",
+        T::DESCR
+    );
     // Magic (6) + version (2) + header length (2) + header, padded to 64 bytes with '\n' last.
     let unpadded = 10 + header.len() + 1;
     header.push_str(&" ".repeat((64 - unpadded % 64) % 64));
     header.push('\n');
-    let mut out = Vec::with_capacity(10 + header.len() + 4 * data.len());
+    let mut out = Vec::with_capacity(10 + header.len() + std::mem::size_of_val(data));
     out.extend_from_slice(b"\x93NUMPY\x01\x00");
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());
     for v in data {
-        out.extend_from_slice(&v.to_le_bytes());
+        v.write_le(&mut out);
     }
     Ok(out)
+}
+
+/// [`encode`] for float32.
+pub fn encode_f32(shape: &[usize], data: &[f32]) -> Result<Vec<u8>, String> {
+    encode(shape, data)
 }
 
 /// Shape and data of a `.npy` file written by [`encode_f32`] (or NumPy, for `<f4` C-order).

@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use democap_core::body::{JOINT_COUNT, JOINT_NAMES, MARKER_COUNT, MARKER_LABELS, joint};
+use democap_core::body::{JOINT_NAMES, MARKER_COUNT, MARKER_LABELS, joint};
 use democap_sim::bvh::{Bvh, JointTrack, SkeletonMap};
 use democap_sim::markers_file::MarkerTrajectories;
 use democap_sim::placement::{Fit, fit_best, fit_offset};
@@ -163,6 +163,5 @@ pub fn report_markdown(fits: &[MarkerFit]) -> String {
             let _ = writeln!(s, "\n- {}: {n}", f.label);
         }
     }
-    let _ = JOINT_COUNT;
     s
 }

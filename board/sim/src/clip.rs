@@ -10,13 +10,18 @@ use crate::motion::MotionSource;
 use crate::subject::Subject;
 
 /// A clip played by a subject: rotated about Y by `yaw` and moved so that the clip's mean
-/// hips position lands on `centre_mm` (horizontally).
+/// hips position lands on `centre_mm` (horizontally). Clips that travel far (dashes, long
+/// walks) leave a 4 m capture space; with [`ClipMotion::wrapped`] the hips' horizontal path
+/// is wrapped into a square around the centre instead, which keeps every frame's pose and
+/// facing and only moves where it happens (right for per-frame models).
 #[derive(Clone, Debug)]
 pub struct ClipMotion {
     track: JointTrack,
     subject: Subject,
     rotation: Quat,
     translation: Vec3,
+    centre_mm: Vec3,
+    wrap_half_extent_mm: Option<f32>,
 }
 
 impl ClipMotion {
@@ -40,7 +45,15 @@ impl ClipMotion {
             subject,
             rotation,
             translation,
+            centre_mm,
+            wrap_half_extent_mm: None,
         }
+    }
+
+    /// Wraps the hips' horizontal path into a square of `half_extent_mm` around the centre.
+    pub fn wrapped(mut self, half_extent_mm: f32) -> Self {
+        self.wrap_half_extent_mm = Some(half_extent_mm.max(1.0));
+        self
     }
 
     pub fn duration_secs(&self) -> f64 {
@@ -66,6 +79,14 @@ impl ClipMotion {
         for (j, s) in src.iter_mut().enumerate() {
             let p = self.track.joints_mm[i][j].lerp(self.track.joints_mm[k][j], a);
             *s = self.rotation * p + self.translation;
+        }
+        if let Some(h) = self.wrap_half_extent_mm {
+            let hips = src[democap_core::body::joint::HIPS] - self.centre_mm;
+            let wrap = |v: f32| (v + h).rem_euclid(2.0 * h) - h;
+            let shift = Vec3::new(wrap(hips.x) - hips.x, 0.0, wrap(hips.z) - hips.z);
+            for s in src.iter_mut() {
+                *s += shift;
+            }
         }
         self.subject.apply(&src, out);
     }

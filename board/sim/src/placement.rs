@@ -239,6 +239,44 @@ pub fn fit_best(joints: &[[Vec3; JOINT_COUNT]], marker: &[Option<Vec3>]) -> Opti
     best
 }
 
+/// Joint orientations "from bone directions and the segment's markers" (DeMoCap's MPJAE
+/// definition), the same for truth and predictions: x along the joint's bone (as
+/// [`bone_frames`]), z towards the segment's markers (those whose parent in [`PLACEMENT`] is
+/// the joint) made orthogonal to x, y = z x x. Joints without markers of their own, or whose
+/// markers sit on the axis, use [`bone_frames`]' body-lateral reference.
+pub fn joint_orientations(
+    joints: &[Vec3; JOINT_COUNT],
+    markers_mm: &[Vec3; MARKER_COUNT],
+) -> [glam::Quat; JOINT_COUNT] {
+    let f = bone_frames(joints);
+    let mut out = [glam::Quat::IDENTITY; JOINT_COUNT];
+    for (j, q) in out.iter_mut().enumerate() {
+        let x = f.rotation[j].x_axis;
+        let mut sum = Vec3::ZERO;
+        let mut n = 0u32;
+        for (m, p) in markers_mm.iter().zip(PLACEMENT.iter()) {
+            if p.parent == j && m.is_finite() {
+                sum += *m - f.origin[j];
+                n += 1;
+            }
+        }
+        let radial = if n > 0 {
+            let c = sum / n as f32;
+            c - x * x.dot(c)
+        } else {
+            Vec3::ZERO
+        };
+        let rotation = if radial.length() > 10.0 {
+            let z = radial.normalize();
+            Mat3::from_cols(x, z.cross(x), z)
+        } else {
+            f.rotation[j]
+        };
+        *q = glam::Quat::from_mat3(&rotation).normalize();
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

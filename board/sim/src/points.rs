@@ -95,8 +95,30 @@ impl PointSim {
     /// Observes `pose` with every camera, appending to `out`; `cameras` masks which cameras
     /// take part (bit c = camera slot c), for training with a camera dropped.
     pub fn observe(&mut self, pose: &BodyPose, cameras: u8, out: &mut Observations) -> PointTruth {
-        let mut truth = PointTruth::default();
         body::markers(pose, &mut self.markers);
+        self.observe_current(pose, cameras, out)
+    }
+
+    /// As [`Self::observe`] for given markers (real ones, e.g. Vicon data); a marker with a
+    /// non-finite position is missing and never observed.
+    pub fn observe_markers(
+        &mut self,
+        pose: &BodyPose,
+        markers: &[MarkerState; MARKER_COUNT],
+        cameras: u8,
+        out: &mut Observations,
+    ) -> PointTruth {
+        self.markers = *markers;
+        self.observe_current(pose, cameras, out)
+    }
+
+    fn observe_current(
+        &mut self,
+        pose: &BodyPose,
+        cameras: u8,
+        out: &mut Observations,
+    ) -> PointTruth {
+        let mut truth = PointTruth::default();
         body::capsules_around(pose, &self.markers, &mut self.capsules);
         let nz = self.noise;
         for slot in 0..self.cameras.len() {

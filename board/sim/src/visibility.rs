@@ -74,7 +74,7 @@ pub fn place_markers(
         out.drawn[i] = false;
         let m = markers_mid[i];
         let c = camera_from_world.transform_point3(m.position_mm);
-        if c.z < mode.min_depth_mm || c.z > mode.max_depth_mm {
+        if !c.is_finite() || c.z < mode.min_depth_mm || c.z > mode.max_depth_mm {
             continue;
         }
         let Some(px) = k.project(c) else { continue };

@@ -1,0 +1,176 @@
+//! Scores predictions on a dataset split, compares results, and runs the reference
+//! baselines (see `democap_tools::eval` and `democap_tools::baselines`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use democap_tools::baselines::{MeanPose, nearest_raw_point};
+use democap_tools::eval::{
+    DatasetTruth, Predictions, Report, compare_markdown, evaluate, report_markdown,
+};
+
+/// DeMoCap's metrics for predictions from any source.
+#[derive(Parser, Debug)]
+#[command(version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Score a folder of predictions (pred_markers_mm.npy and/or pred_joints_mm.npy).
+    Score {
+        /// The split folder written by democap-dataset.
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long)]
+        predictions: PathBuf,
+        /// Name of the result in the tables.
+        #[arg(long, default_value = "predictions")]
+        name: String,
+        /// Write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Write the report as markdown here (it is printed either way).
+        #[arg(long)]
+        markdown: Option<PathBuf>,
+    },
+    /// Put result files (JSON reports) side by side.
+    Compare { reports: Vec<PathBuf> },
+    /// Write a reference baseline's predictions for a split.
+    Baseline {
+        /// mean-pose or nearest-point.
+        #[arg(long)]
+        kind: String,
+        /// The split to predict.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// The training split (for mean-pose).
+        #[arg(long)]
+        train: Option<PathBuf>,
+        /// Output folder for the predictions.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn write(path: &Option<PathBuf>, text: &str) -> Result<(), (u8, String)> {
+    if let Some(p) = path {
+        std::fs::write(p, text).map_err(|e| (73, format!("{}: {e}", p.display())))?;
+    }
+    Ok(())
+}
+
+fn run(cli: Cli) -> Result<(), (u8, String)> {
+    match cli.command {
+        Command::Score {
+            dataset,
+            predictions,
+            name,
+            json,
+            markdown,
+        } => {
+            let truth = DatasetTruth::load(&dataset).map_err(|e| (66, e))?;
+            let pred = Predictions::load(&predictions).map_err(|e| (66, e))?;
+            let report = evaluate(&name, &truth, &pred).map_err(|e| (65, e))?;
+            let md = report_markdown(&report);
+            println!("{md}");
+            write(&markdown, &md)?;
+            let text = serde_json::to_string_pretty(&report).map_err(|e| (70, e.to_string()))?;
+            write(&json, &text)?;
+        }
+        Command::Compare { reports } => {
+            if reports.is_empty() {
+                return Err((64, "compare needs at least one report".into()));
+            }
+            let mut parsed = Vec::new();
+            for p in &reports {
+                let text = std::fs::read_to_string(p)
+                    .map_err(|e| (66, format!("{}: {e}", p.display())))?;
+                let v: serde_json::Value = serde_json::from_str(&text)
+                    .map_err(|e| (65, format!("{}: {e}", p.display())))?;
+                parsed
+                    .push(report_from_json(&v).map_err(|e| (65, format!("{}: {e}", p.display())))?);
+            }
+            println!("{}", compare_markdown(&parsed));
+        }
+        Command::Baseline {
+            kind,
+            dataset,
+            train,
+            out,
+        } => {
+            let split = DatasetTruth::load(&dataset).map_err(|e| (66, e))?;
+            let pred = match kind.as_str() {
+                "mean-pose" => {
+                    let train = train.ok_or((64, "mean-pose needs --train".to_string()))?;
+                    let t = DatasetTruth::load(&train).map_err(|e| (66, e))?;
+                    MeanPose::fit(&t).map_err(|e| (65, e))?.predict(&split)
+                }
+                "nearest-point" => nearest_raw_point(&split),
+                other => {
+                    return Err((
+                        64,
+                        format!("unknown baseline '{other}': mean-pose or nearest-point"),
+                    ));
+                }
+            };
+            pred.save(&out).map_err(|e| (73, e))?;
+            eprintln!(
+                "wrote {kind} predictions for {} samples to {}",
+                split.len(),
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The headline parts of a JSON report (what `compare` shows).
+fn report_from_json(v: &serde_json::Value) -> Result<Report, String> {
+    use democap_tools::eval::{AngleMetrics, PositionMetrics};
+    let pos = |k: &str| -> Option<PositionMetrics> {
+        let m = v.get(k).filter(|m| !m.is_null())?;
+        Some(PositionMetrics {
+            mean_mm: m["mean_mm"].as_f64().unwrap_or(f64::NAN),
+            rms_mm: m["rms_mm"].as_f64().unwrap_or(f64::NAN),
+            pck50: m["pck50"].as_f64().unwrap_or(f64::NAN),
+            pck_curve: Vec::new(),
+            pck_auc: m["pck_auc"].as_f64().unwrap_or(f64::NAN),
+            keypoints: m["keypoints"].as_u64().unwrap_or(0) as usize,
+            missing: m["missing"].as_u64().unwrap_or(0) as usize,
+        })
+    };
+    let angles = v
+        .get("angles")
+        .filter(|m| !m.is_null())
+        .map(|m| AngleMetrics {
+            mean_deg: m["mean_deg"].as_f64().unwrap_or(f64::NAN),
+            rms_deg: m["rms_deg"].as_f64().unwrap_or(f64::NAN),
+        });
+    Ok(Report {
+        name: v["name"]
+            .as_str()
+            .ok_or("not a democap-eval report (no name)")?
+            .to_string(),
+        split: v["split"].as_str().unwrap_or("?").to_string(),
+        samples: v["samples"].as_u64().unwrap_or(0) as usize,
+        joints: pos("joints"),
+        markers: pos("markers"),
+        angles,
+        per_joint: Vec::new(),
+        per_action: Vec::new(),
+    })
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err((code, e)) => {
+            eprintln!("democap-eval: {e}");
+            ExitCode::from(code)
+        }
+    }
+}

@@ -1,0 +1,730 @@
+//! The evaluation library: DeMoCap's metrics (`shared/docs/method.md`, Sect. 5.2.1) on a
+//! dataset split, for predictions from any source (the model, baselines, the live box).
+//!
+//! - MPJPE / MPMPE: mean Euclidean error per joint / marker (mm).
+//! - RMS-PJPE / RMS-PMPE: per frame sqrt(mean squared error over keypoints), then the mean.
+//! - PCK3D at a: share of keypoints with error < a; the headline is a = 50 mm ("mAP@50mm");
+//!   the curve runs 0-150 mm in 5 mm steps and its area is the trapezoid area over 150 mm.
+//! - MPJAE / RMS-PJAE: angle between true and predicted joint orientation,
+//!   theta = acos(2 <q_gt, q>^2 - 1), degrees; orientations from bone directions and the
+//!   segment's markers (`democap_sim::placement::joint_orientations`), the same for both.
+//! - Joint metrics use the 17 joints without the toes.
+//!
+//! A true keypoint that is NaN (missing in the source) is left out. A predicted keypoint
+//! that is NaN is a *missing prediction*: it counts as a failure in PCK, is left out of the
+//! means, and is counted in `missing`.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use democap_core::body::{JOINT_COUNT, JOINT_NAMES, MARKER_COUNT};
+use democap_sim::placement::joint_orientations;
+use glam::{Quat, Vec3};
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::npy;
+
+/// The 17 joints of the joint metrics (all but the toes).
+pub const EVAL_JOINTS: [usize; 17] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 15, 16, 17];
+
+/// PCK thresholds of the curve, mm.
+pub fn pck_thresholds_mm() -> Vec<f32> {
+    (0..=30).map(|i| i as f32 * 5.0).collect()
+}
+
+/// Position metrics of one kind of keypoint.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PositionMetrics {
+    pub mean_mm: f64,
+    pub rms_mm: f64,
+    pub pck50: f64,
+    pub pck_curve: Vec<(f32, f64)>,
+    pub pck_auc: f64,
+    pub keypoints: usize,
+    pub missing: usize,
+}
+
+/// Position metrics from per-frame errors (`None` = missing prediction).
+pub fn position_metrics(frames: &[Vec<Option<f32>>]) -> PositionMetrics {
+    let thresholds = pck_thresholds_mm();
+    let mut sum = 0.0f64;
+    let mut n = 0usize;
+    let mut missing = 0usize;
+    let mut rms_sum = 0.0f64;
+    let mut rms_frames = 0usize;
+    let mut below = vec![0usize; thresholds.len()];
+    let mut below50 = 0usize;
+    let mut total = 0usize;
+    for f in frames {
+        let mut sq = 0.0f64;
+        let mut k = 0usize;
+        for e in f {
+            total += 1;
+            match e {
+                Some(e) => {
+                    sum += *e as f64;
+                    n += 1;
+                    sq += (*e as f64).powi(2);
+                    k += 1;
+                    if *e < 50.0 {
+                        below50 += 1;
+                    }
+                    for (b, t) in below.iter_mut().zip(&thresholds) {
+                        if e < t {
+                            *b += 1;
+                        }
+                    }
+                }
+                None => missing += 1,
+            }
+        }
+        if k > 0 {
+            rms_sum += (sq / k as f64).sqrt();
+            rms_frames += 1;
+        }
+    }
+    let share = |c: usize| {
+        if total == 0 {
+            f64::NAN
+        } else {
+            c as f64 / total as f64
+        }
+    };
+    let curve: Vec<(f32, f64)> = thresholds
+        .iter()
+        .zip(&below)
+        .map(|(t, b)| (*t, share(*b)))
+        .collect();
+    let mut area = 0.0;
+    for w in curve.windows(2) {
+        area += 0.5 * (w[0].1 + w[1].1) * (w[1].0 - w[0].0) as f64;
+    }
+    let span = (thresholds[thresholds.len() - 1] - thresholds[0]) as f64;
+    PositionMetrics {
+        mean_mm: if n == 0 { f64::NAN } else { sum / n as f64 },
+        rms_mm: if rms_frames == 0 {
+            f64::NAN
+        } else {
+            rms_sum / rms_frames as f64
+        },
+        pck50: share(below50),
+        pck_curve: curve,
+        pck_auc: area / span,
+        keypoints: total,
+        missing,
+    }
+}
+
+/// Angle between two orientations, degrees: acos(2 <a, b>^2 - 1).
+pub fn angle_deg(a: Quat, b: Quat) -> f64 {
+    let d = a.x as f64 * b.x as f64
+        + a.y as f64 * b.y as f64
+        + a.z as f64 * b.z as f64
+        + a.w as f64 * b.w as f64;
+    (2.0 * d * d - 1.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// Orientation metrics.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct AngleMetrics {
+    pub mean_deg: f64,
+    pub rms_deg: f64,
+}
+
+/// MPJAE and RMS-PJAE from per-frame angles.
+pub fn angle_metrics(frames: &[Vec<f64>]) -> AngleMetrics {
+    let all: Vec<f64> = frames.iter().flatten().copied().collect();
+    let mean = all.iter().sum::<f64>() / all.len().max(1) as f64;
+    let rms: Vec<f64> = frames
+        .iter()
+        .filter(|f| !f.is_empty())
+        .map(|f| (f.iter().map(|a| a * a).sum::<f64>() / f.len() as f64).sqrt())
+        .collect();
+    AngleMetrics {
+        mean_deg: if all.is_empty() { f64::NAN } else { mean },
+        rms_deg: if rms.is_empty() {
+            f64::NAN
+        } else {
+            rms.iter().sum::<f64>() / rms.len() as f64
+        },
+    }
+}
+
+/// The truth of a dataset split.
+#[derive(Clone, Debug)]
+pub struct DatasetTruth {
+    pub split: String,
+    pub markers: Vec<[Vec3; MARKER_COUNT]>,
+    pub joints: Vec<[Vec3; JOINT_COUNT]>,
+    pub orientations: Vec<[Quat; JOINT_COUNT]>,
+    /// Per sample: the clip's content label (the action).
+    pub action: Vec<String>,
+    /// The raw clouds (for baselines): per sample its points.
+    pub clouds: Vec<Vec<Vec3>>,
+}
+
+fn read_npy(dir: &Path, name: &str) -> Result<(Vec<usize>, Vec<f32>), String> {
+    let path = dir.join(name);
+    let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    npy::decode_f32(&bytes).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn rows<const N: usize>(data: &[f32], what: &str) -> Result<Vec<[Vec3; N]>, String> {
+    if data.len() % (3 * N) != 0 {
+        return Err(format!("{what}: length is not a multiple of {N} x 3"));
+    }
+    Ok(data
+        .chunks_exact(3 * N)
+        .map(|c| std::array::from_fn(|k| Vec3::new(c[3 * k], c[3 * k + 1], c[3 * k + 2])))
+        .collect())
+}
+
+impl DatasetTruth {
+    /// Reads a split written by `democap-dataset`.
+    pub fn load(dir: &Path) -> Result<Self, String> {
+        let index_path = dir.join("index.json");
+        let index: Value = serde_json::from_str(
+            &std::fs::read_to_string(&index_path)
+                .map_err(|e| format!("{}: {e}", index_path.display()))?,
+        )
+        .map_err(|e| format!("{}: {e}", index_path.display()))?;
+        let (_, m) = read_npy(dir, "markers_mm.npy")?;
+        let (_, j) = read_npy(dir, "joints_mm.npy")?;
+        let (_, q) = read_npy(dir, "joint_orientations_xyzw.npy")?;
+        let markers = rows::<MARKER_COUNT>(&m, "markers_mm.npy")?;
+        let joints = rows::<JOINT_COUNT>(&j, "joints_mm.npy")?;
+        let orientations: Vec<[Quat; JOINT_COUNT]> = q
+            .chunks_exact(4 * JOINT_COUNT)
+            .map(|c| {
+                std::array::from_fn(|k| {
+                    Quat::from_xyzw(c[4 * k], c[4 * k + 1], c[4 * k + 2], c[4 * k + 3])
+                })
+            })
+            .collect();
+        let n = markers.len();
+        if joints.len() != n || orientations.len() != n {
+            return Err(format!(
+                "{}: arrays disagree on the sample count",
+                dir.display()
+            ));
+        }
+        let clip_bytes = std::fs::read(dir.join("sample_clip.npy"))
+            .map_err(|e| format!("{}: {e}", dir.join("sample_clip.npy").display()))?;
+        let clip_of = decode_i32(&clip_bytes).map_err(|e| format!("sample_clip.npy: {e}"))?;
+        let clips = index["clips"].as_array().cloned().unwrap_or_default();
+        let action = clip_of
+            .iter()
+            .map(|c| {
+                clips
+                    .get(*c as usize)
+                    .and_then(|v| v["content"].as_str())
+                    .unwrap_or("?")
+                    .to_string()
+            })
+            .collect::<Vec<_>>();
+        if action.len() != n {
+            return Err(format!(
+                "{}: sample_clip.npy has the wrong length",
+                dir.display()
+            ));
+        }
+        let off_bytes = std::fs::read(dir.join("cloud_offsets.npy"))
+            .map_err(|e| format!("{}: {e}", dir.join("cloud_offsets.npy").display()))?;
+        let offsets = decode_i64(&off_bytes).map_err(|e| format!("cloud_offsets.npy: {e}"))?;
+        let (_, pts) = read_npy(dir, "cloud_points_mm.npy")?;
+        if offsets.len() != n + 1 || offsets.last().copied().unwrap_or(0) as usize * 3 != pts.len()
+        {
+            return Err(format!(
+                "{}: cloud offsets and points disagree",
+                dir.display()
+            ));
+        }
+        let clouds = offsets
+            .windows(2)
+            .map(|w| {
+                pts[w[0] as usize * 3..w[1] as usize * 3]
+                    .chunks_exact(3)
+                    .map(|c| Vec3::new(c[0], c[1], c[2]))
+                    .collect()
+            })
+            .collect();
+        Ok(Self {
+            split: index["split"].as_str().unwrap_or("?").to_string(),
+            markers,
+            joints,
+            orientations,
+            action,
+            clouds,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.markers.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.markers.is_empty()
+    }
+}
+
+fn decode_typed(bytes: &[u8], descr: &str, size: usize) -> Result<Vec<[u8; 8]>, String> {
+    if bytes.len() < 10 || &bytes[..8] != b"\x93NUMPY\x01\x00" {
+        return Err("not a version 1.0 .npy file".into());
+    }
+    let hl = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    let header = std::str::from_utf8(bytes.get(10..10 + hl).ok_or("truncated header")?)
+        .map_err(|e| e.to_string())?;
+    if !header.contains(&format!("'descr': '{descr}'")) {
+        return Err(format!("expected dtype {descr}, header {header}"));
+    }
+    let body = &bytes[10 + hl..];
+    if body.len() % size != 0 {
+        return Err("body length is not a whole number of elements".into());
+    }
+    Ok(body
+        .chunks_exact(size)
+        .map(|c| {
+            let mut a = [0u8; 8];
+            a[..size].copy_from_slice(c);
+            a
+        })
+        .collect())
+}
+
+/// int32 data of a `.npy` file.
+pub fn decode_i32(bytes: &[u8]) -> Result<Vec<i32>, String> {
+    Ok(decode_typed(bytes, "<i4", 4)?
+        .iter()
+        .map(|a| i32::from_le_bytes([a[0], a[1], a[2], a[3]]))
+        .collect())
+}
+
+/// int64 data of a `.npy` file.
+pub fn decode_i64(bytes: &[u8]) -> Result<Vec<i64>, String> {
+    Ok(decode_typed(bytes, "<i8", 8)?
+        .iter()
+        .map(|a| i64::from_le_bytes(*a))
+        .collect())
+}
+
+/// Predictions for a split: predicted markers and/or joints per sample (files
+/// `pred_markers_mm.npy` [n, 53, 3] and `pred_joints_mm.npy` [n, 19, 3]; either may be absent).
+#[derive(Clone, Debug, Default)]
+pub struct Predictions {
+    pub markers: Option<Vec<[Vec3; MARKER_COUNT]>>,
+    pub joints: Option<Vec<[Vec3; JOINT_COUNT]>>,
+}
+
+pub const PRED_MARKERS: &str = "pred_markers_mm.npy";
+pub const PRED_JOINTS: &str = "pred_joints_mm.npy";
+
+impl Predictions {
+    pub fn load(dir: &Path) -> Result<Self, String> {
+        let markers = if dir.join(PRED_MARKERS).exists() {
+            let (shape, d) = read_npy(dir, PRED_MARKERS)?;
+            if shape.len() != 3 || shape[1] != MARKER_COUNT || shape[2] != 3 {
+                return Err(format!(
+                    "{PRED_MARKERS}: shape {shape:?}, expected [n, 53, 3]"
+                ));
+            }
+            Some(rows::<MARKER_COUNT>(&d, PRED_MARKERS)?)
+        } else {
+            None
+        };
+        let joints = if dir.join(PRED_JOINTS).exists() {
+            let (shape, d) = read_npy(dir, PRED_JOINTS)?;
+            if shape.len() != 3 || shape[1] != JOINT_COUNT || shape[2] != 3 {
+                return Err(format!(
+                    "{PRED_JOINTS}: shape {shape:?}, expected [n, 19, 3]"
+                ));
+            }
+            Some(rows::<JOINT_COUNT>(&d, PRED_JOINTS)?)
+        } else {
+            None
+        };
+        if markers.is_none() && joints.is_none() {
+            return Err(format!(
+                "{}: neither {PRED_MARKERS} nor {PRED_JOINTS}",
+                dir.display()
+            ));
+        }
+        Ok(Self { markers, joints })
+    }
+
+    /// Writes the predictions in the format [`Self::load`] reads.
+    pub fn save(&self, dir: &Path) -> Result<(), String> {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let write = |name: &str, shape: &[usize], data: Vec<f32>| -> Result<(), String> {
+            let bytes = npy::encode_f32(shape, &data)?;
+            std::fs::write(dir.join(name), bytes)
+                .map_err(|e| format!("{}: {e}", dir.join(name).display()))
+        };
+        if let Some(m) = &self.markers {
+            write(
+                PRED_MARKERS,
+                &[m.len(), MARKER_COUNT, 3],
+                m.iter().flatten().flat_map(|v| v.to_array()).collect(),
+            )?;
+        }
+        if let Some(j) = &self.joints {
+            write(
+                PRED_JOINTS,
+                &[j.len(), JOINT_COUNT, 3],
+                j.iter().flatten().flat_map(|v| v.to_array()).collect(),
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// One row of the per-joint table.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct JointRow {
+    pub joint: String,
+    pub mean_mm: f64,
+    pub pck50: f64,
+    pub mean_angle_deg: Option<f64>,
+}
+
+/// One row of the per-action table.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ActionRow {
+    pub action: String,
+    pub samples: usize,
+    pub mpjpe_mm: Option<f64>,
+    pub mpmpe_mm: Option<f64>,
+    pub pck50_joints: Option<f64>,
+}
+
+/// The whole evaluation of one prediction set on one split.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Report {
+    pub name: String,
+    pub split: String,
+    pub samples: usize,
+    pub joints: Option<PositionMetrics>,
+    pub markers: Option<PositionMetrics>,
+    pub angles: Option<AngleMetrics>,
+    pub per_joint: Vec<JointRow>,
+    pub per_action: Vec<ActionRow>,
+}
+
+/// Per action: sample count, per-frame joint errors, per-frame marker errors.
+type ActionFrames = (usize, Vec<Vec<Option<f32>>>, Vec<Vec<Option<f32>>>);
+
+fn err(t: Vec3, p: Vec3) -> Option<Option<f32>> {
+    if !t.is_finite() {
+        None
+    } else if !p.is_finite() {
+        Some(None)
+    } else {
+        Some(Some(t.distance(p)))
+    }
+}
+
+/// Scores `pred` against `truth`.
+pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<Report, String> {
+    let n = truth.len();
+    for (what, len) in [
+        ("markers", pred.markers.as_ref().map(Vec::len)),
+        ("joints", pred.joints.as_ref().map(Vec::len)),
+    ] {
+        if let Some(len) = len {
+            if len != n {
+                return Err(format!(
+                    "predicted {what} cover {len} samples, the {} split has {n}",
+                    truth.split
+                ));
+            }
+        }
+    }
+    let mut joint_frames = Vec::new();
+    let mut marker_frames = Vec::new();
+    let mut angle_frames = Vec::new();
+    let mut per_joint_err = vec![Vec::new(); JOINT_COUNT];
+    let mut per_joint_angle = vec![Vec::new(); JOINT_COUNT];
+    let mut by_action: BTreeMap<String, ActionFrames> = BTreeMap::new();
+    for i in 0..n {
+        let entry = by_action.entry(truth.action[i].clone()).or_default();
+        entry.0 += 1;
+        if let Some(pj) = &pred.joints {
+            let f: Vec<Option<f32>> = EVAL_JOINTS
+                .iter()
+                .filter_map(|j| err(truth.joints[i][*j], pj[i][*j]))
+                .collect();
+            for j in EVAL_JOINTS {
+                if let Some(e) = err(truth.joints[i][j], pj[i][j]) {
+                    per_joint_err[j].push(e);
+                }
+            }
+            entry.1.push(f.clone());
+            joint_frames.push(f);
+            let pm = pred
+                .markers
+                .as_ref()
+                .map_or([Vec3::NAN; MARKER_COUNT], |m| m[i]);
+            if pj[i].iter().all(|p| p.is_finite()) {
+                let q = joint_orientations(&pj[i], &pm);
+                let a: Vec<f64> = EVAL_JOINTS
+                    .iter()
+                    .map(|j| angle_deg(truth.orientations[i][*j], q[*j]))
+                    .collect();
+                for (j, v) in EVAL_JOINTS.iter().zip(&a) {
+                    per_joint_angle[*j].push(*v);
+                }
+                angle_frames.push(a);
+            }
+        }
+        if let Some(pm) = &pred.markers {
+            let f: Vec<Option<f32>> = (0..MARKER_COUNT)
+                .filter_map(|k| err(truth.markers[i][k], pm[i][k]))
+                .collect();
+            entry.2.push(f.clone());
+            marker_frames.push(f);
+        }
+    }
+    let joints = pred
+        .joints
+        .as_ref()
+        .map(|_| position_metrics(&joint_frames));
+    let markers = pred
+        .markers
+        .as_ref()
+        .map(|_| position_metrics(&marker_frames));
+    let angles = pred.joints.as_ref().map(|_| angle_metrics(&angle_frames));
+    let per_joint = if pred.joints.is_some() {
+        EVAL_JOINTS
+            .iter()
+            .map(|j| {
+                let m = position_metrics(&[per_joint_err[*j].clone()]);
+                JointRow {
+                    joint: JOINT_NAMES[*j].to_string(),
+                    mean_mm: m.mean_mm,
+                    pck50: m.pck50,
+                    mean_angle_deg: (!per_joint_angle[*j].is_empty()).then(|| {
+                        per_joint_angle[*j].iter().sum::<f64>() / per_joint_angle[*j].len() as f64
+                    }),
+                }
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let per_action = by_action
+        .into_iter()
+        .map(|(action, (samples, jf, mf))| {
+            let j = (!jf.is_empty()).then(|| position_metrics(&jf));
+            let m = (!mf.is_empty()).then(|| position_metrics(&mf));
+            ActionRow {
+                action,
+                samples,
+                mpjpe_mm: j.as_ref().map(|j| j.mean_mm),
+                mpmpe_mm: m.map(|m| m.mean_mm),
+                pck50_joints: j.map(|j| j.pck50),
+            }
+        })
+        .collect();
+    Ok(Report {
+        name: name.to_string(),
+        split: truth.split.clone(),
+        samples: n,
+        joints,
+        markers,
+        angles,
+        per_joint,
+        per_action,
+    })
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.filter(|v| v.is_finite())
+        .map_or("-".into(), |v| format!("{v:.digits$}"))
+}
+
+/// The headline row values of a report: MPJPE, RMS-PJPE, MPMPE, RMS-PMPE, PCK3D@50 (joints),
+/// PCK3D@50 (markers), MPJAE, RMS-PJAE.
+fn headline(r: &Report) -> [String; 8] {
+    [
+        opt(r.joints.as_ref().map(|m| m.mean_mm), 2),
+        opt(r.joints.as_ref().map(|m| m.rms_mm), 2),
+        opt(r.markers.as_ref().map(|m| m.mean_mm), 2),
+        opt(r.markers.as_ref().map(|m| m.rms_mm), 2),
+        opt(r.joints.as_ref().map(|m| 100.0 * m.pck50), 2),
+        opt(r.markers.as_ref().map(|m| 100.0 * m.pck50), 2),
+        opt(r.angles.as_ref().map(|m| m.mean_deg), 2),
+        opt(r.angles.as_ref().map(|m| m.rms_deg), 2),
+    ]
+}
+
+const HEADLINE: &str = "| MPJPE | RMS-PJPE | MPMPE | RMS-PMPE | PCK3D@50 joints (%) | PCK3D@50 markers (%) | MPJAE | RMS-PJAE |";
+
+/// A report as markdown: headline, PCK curve area, per-joint and per-action tables.
+pub fn report_markdown(r: &Report) -> String {
+    let mut s = format!(
+        "## {} on {} ({} samples)\n\n{HEADLINE}\n|---|---|---|---|---|---|---|---|\n| {} |\n",
+        r.name,
+        r.split,
+        r.samples,
+        headline(r).join(" | ")
+    );
+    if let Some(j) = &r.joints {
+        s += &format!(
+            "\nJoints: PCK curve 0-150 mm area {:.3}, {} missing predictions of {}.\n",
+            j.pck_auc, j.missing, j.keypoints
+        );
+    }
+    if let Some(m) = &r.markers {
+        s += &format!(
+            "Markers: PCK curve 0-150 mm area {:.3}, {} missing predictions of {}.\n",
+            m.pck_auc, m.missing, m.keypoints
+        );
+    }
+    if !r.per_joint.is_empty() {
+        s += "\n| joint | MPJPE (mm) | PCK3D@50 (%) | MPJAE (deg) |\n|---|---:|---:|---:|\n";
+        for j in &r.per_joint {
+            s += &format!(
+                "| {} | {} | {} | {} |\n",
+                j.joint,
+                opt(Some(j.mean_mm), 1),
+                opt(Some(100.0 * j.pck50), 1),
+                opt(j.mean_angle_deg, 1)
+            );
+        }
+    }
+    s += "\n| action | samples | MPJPE (mm) | MPMPE (mm) | PCK3D@50 joints (%) |\n|---|---:|---:|---:|---:|\n";
+    for a in &r.per_action {
+        s += &format!(
+            "| {} | {} | {} | {} | {} |\n",
+            a.action,
+            a.samples,
+            opt(a.mpjpe_mm, 1),
+            opt(a.mpmpe_mm, 1),
+            opt(a.pck50_joints.map(|p| 100.0 * p), 1)
+        );
+    }
+    s
+}
+
+/// Several reports side by side (headline metrics, one row per report).
+pub fn compare_markdown(reports: &[Report]) -> String {
+    let mut s = format!(
+        "| result | split | samples {HEADLINE}\n|---|---|---|---|---|---|---|---|---|---|---|\n"
+    );
+    for r in reports {
+        s += &format!(
+            "| {} | {} | {} | {} |\n",
+            r.name,
+            r.split,
+            r.samples,
+            headline(r).join(" | ")
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn known_errors_give_known_metrics() {
+        // Frame 1: errors 10 and 30 -> rms sqrt(500); frame 2: 60 and a missing prediction.
+        let frames = vec![vec![Some(10.0), Some(30.0)], vec![Some(60.0), None]];
+        let m = position_metrics(&frames);
+        assert!((m.mean_mm - 100.0 / 3.0).abs() < 1e-9);
+        assert!((m.rms_mm - (500f64.sqrt() + 60.0) / 2.0).abs() < 1e-9);
+        assert!((m.pck50 - 0.5).abs() < 1e-12); // 10 and 30 of four keypoints
+        assert_eq!(m.missing, 1);
+        assert_eq!(m.keypoints, 4);
+        // Curve: 0 below 0 mm, 0.25 from 15 mm, 0.5 from 35 mm, 0.75 from 65 mm.
+        let at = |t: f32| m.pck_curve.iter().find(|c| c.0 == t).map(|c| c.1);
+        assert_eq!(at(10.0), Some(0.0));
+        assert_eq!(at(15.0), Some(0.25));
+        assert_eq!(at(35.0), Some(0.5));
+        assert_eq!(at(150.0), Some(0.75));
+        // Area by hand: trapezoids of the step curve on the 5 mm grid.
+        let mut area = 0.0;
+        for w in m.pck_curve.windows(2) {
+            area += 0.5 * (w[0].1 + w[1].1) * 5.0;
+        }
+        assert!((m.pck_auc - area / 150.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn angles_between_quaternions() {
+        let a = Quat::IDENTITY;
+        let b = Quat::from_rotation_y(30f32.to_radians());
+        assert!((angle_deg(a, b) - 30.0).abs() < 1e-3);
+        // q and -q are the same orientation (to the float precision of a unit quaternion).
+        assert!(angle_deg(b, -b) < 0.1, "{}", angle_deg(b, -b));
+        let m = angle_metrics(&[vec![30.0, 0.0], vec![10.0]]);
+        assert!((m.mean_deg - 40.0 / 3.0).abs() < 1e-9);
+        assert!((m.rms_deg - ((450.0f64).sqrt() + 10.0) / 2.0).abs() < 1e-9);
+    }
+
+    fn truth_of(joints: [Vec3; JOINT_COUNT], markers: [Vec3; MARKER_COUNT]) -> DatasetTruth {
+        let q = joint_orientations(&joints, &markers);
+        DatasetTruth {
+            split: "unit".into(),
+            markers: vec![markers; 2],
+            joints: vec![joints; 2],
+            orientations: vec![q; 2],
+            action: vec!["walk".into(), "kick".into()],
+            clouds: vec![Vec::new(); 2],
+        }
+    }
+
+    #[test]
+    fn a_known_offset_gives_known_metrics_and_zero_angles() {
+        let mut pose = democap_sim::body::BodyPose::default();
+        democap_sim::motion::MotionSource::sample(
+            &democap_sim::ProceduralWalk::new(1),
+            0,
+            &mut pose,
+        );
+        let mut joints = [Vec3::ZERO; JOINT_COUNT];
+        joints.copy_from_slice(pose.joints());
+        let mut ms = [democap_sim::body::MarkerState::default(); MARKER_COUNT];
+        democap_sim::body::markers(&pose, &mut ms);
+        let markers = ms.map(|m| m.position_mm);
+        let truth = truth_of(joints, markers);
+        // Everything shifted by (30, 40, 0): every error is 50 mm, orientations unchanged.
+        let shift = Vec3::new(30.0, 40.0, 0.0);
+        let pred = Predictions {
+            markers: Some(vec![markers.map(|m| m + shift); 2]),
+            joints: Some(vec![joints.map(|j| j + shift); 2]),
+        };
+        let r = evaluate("shift", &truth, &pred).unwrap();
+        let j = r.joints.as_ref().unwrap();
+        assert!((j.mean_mm - 50.0).abs() < 1e-3);
+        assert!((j.rms_mm - 50.0).abs() < 1e-3);
+        assert_eq!(j.keypoints, 2 * 17);
+        assert!(j.pck50 < 0.5, "50 mm is not below 50 mm");
+        let m = r.markers.as_ref().unwrap();
+        assert!((m.mean_mm - 50.0).abs() < 1e-3);
+        assert!(r.angles.as_ref().unwrap().mean_deg < 0.1);
+        assert_eq!(r.per_action.len(), 2);
+        assert_eq!(r.per_joint.len(), 17);
+        // A perfect prediction: zero error, full PCK.
+        let perfect = Predictions {
+            markers: Some(vec![markers; 2]),
+            joints: Some(vec![joints; 2]),
+        };
+        let r = evaluate("perfect", &truth, &perfect).unwrap();
+        assert!(r.joints.as_ref().unwrap().mean_mm < 1e-6);
+        assert!((r.joints.as_ref().unwrap().pck50 - 1.0).abs() < 1e-12);
+        assert!(compare_markdown(std::slice::from_ref(&r)).contains("perfect"));
+        assert!(report_markdown(&r).contains("| LeftFoot |"));
+        // Wrong sample count is an error.
+        let short = Predictions {
+            markers: None,
+            joints: Some(vec![joints; 1]),
+        };
+        assert!(
+            evaluate("short", &truth, &short)
+                .unwrap_err()
+                .contains("1 samples")
+        );
+    }
+}

@@ -1,0 +1,137 @@
+//! The dataset tool on real shared data (a few clips) and the evaluation on what it wrote.
+#![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
+
+use std::path::{Path, PathBuf};
+
+use democap_sim::RigConfig;
+use democap_tools::baselines::{MeanPose, nearest_raw_point};
+use democap_tools::dataset::{DatasetOptions, Split, bandai_labels, generate};
+use democap_tools::eval::{DatasetTruth, Predictions, evaluate};
+use democap_tools::npy;
+
+fn data() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data")
+}
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("democap-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn options(out: &Path, split: Split, clips: usize) -> DatasetOptions {
+    DatasetOptions {
+        data_dir: data(),
+        out_dir: out.to_path_buf(),
+        split,
+        seed: 7,
+        rig: RigConfig::default_rig().unwrap(),
+        limit_clips: Some(clips),
+        force: false,
+        progress: false,
+    }
+}
+
+#[test]
+fn writes_a_split_python_can_read_and_refuses_to_overwrite() {
+    let out = temp("ds");
+    let s = generate(&options(&out, Split::Val, 3)).unwrap();
+    assert_eq!(s.clips, 3);
+    assert!(s.samples > 100, "{} samples", s.samples);
+    assert!(s.cloud_points as f64 / s.samples as f64 > 30.0);
+    let dir = out.join("val");
+    assert!(!out.join("val.partial").exists());
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("index.json")).unwrap()).unwrap();
+    assert_eq!(index["samples"].as_u64().unwrap() as usize, s.samples);
+    assert_eq!(index["clips"].as_array().unwrap().len(), 3);
+    assert!(index["clips"][0]["content"].is_string());
+    // Every array has the shape the index promises.
+    let (shape, m) = npy::decode_f32(&std::fs::read(dir.join("markers_mm.npy")).unwrap()).unwrap();
+    assert_eq!(shape, vec![s.samples, 53, 3]);
+    assert!(m.iter().all(|v| v.is_finite()));
+    let (shape, q) =
+        npy::decode_f32(&std::fs::read(dir.join("joint_orientations_xyzw.npy")).unwrap()).unwrap();
+    assert_eq!(shape, vec![s.samples, 19, 4]);
+    for c in q.chunks_exact(4) {
+        let n = (c.iter().map(|v| v * v).sum::<f32>()).sqrt();
+        assert!((n - 1.0).abs() < 1e-4);
+    }
+    let truth = DatasetTruth::load(&dir).unwrap();
+    assert_eq!(truth.len(), s.samples);
+    // Deterministic for a seed.
+    let again = generate(&DatasetOptions {
+        force: true,
+        ..options(&out, Split::Val, 3)
+    })
+    .unwrap();
+    assert_eq!(again.cloud_points, s.cloud_points);
+    // Refuses to overwrite without --force, naming the folder.
+    let e = generate(&options(&out, Split::Val, 3)).unwrap_err();
+    assert!(e.contains("exists") && e.contains("val"), "{e}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn the_sfu_split_keeps_real_markers_and_their_gaps() {
+    let out = temp("sfu");
+    let s = generate(&options(&out, Split::Sfu, 1)).unwrap();
+    // 1,377 frames at 120 Hz resampled to 30 Hz.
+    assert_eq!(s.samples, 345);
+    let truth = DatasetTruth::load(&out.join("sfu")).unwrap();
+    let missing = truth
+        .markers
+        .iter()
+        .flatten()
+        .filter(|m| !m.is_finite())
+        .count();
+    assert!(
+        missing > 0,
+        "the real take has gaps; they must stay visible as NaN"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn baselines_score_as_expected() {
+    let out = temp("base");
+    generate(&options(&out, Split::Train, 4)).unwrap();
+    generate(&options(&out, Split::Test, 3)).unwrap();
+    let train = DatasetTruth::load(&out.join("train")).unwrap();
+    let test = DatasetTruth::load(&out.join("test")).unwrap();
+    let mean = MeanPose::fit(&train).unwrap().predict(&test);
+    let r = evaluate("mean pose", &test, &mean).unwrap();
+    let j = r.joints.unwrap();
+    // Knows nothing of the frame: far off, but not absurdly (it is a body at the cloud).
+    assert!(j.mean_mm > 80.0 && j.mean_mm < 600.0, "{}", j.mean_mm);
+    let oracle = nearest_raw_point(&test);
+    let r = evaluate("oracle", &test, &oracle).unwrap();
+    assert!(r.joints.is_none());
+    let m = r.markers.unwrap();
+    assert!(m.mean_mm < j.mean_mm, "the oracle must beat the mean pose");
+    assert!(m.mean_mm > 5.0, "the capture leaves error: {}", m.mean_mm);
+    // Saved predictions load back identically.
+    let p = out.join("pred");
+    oracle.save(&p).unwrap();
+    let back = Predictions::load(&p).unwrap();
+    assert_eq!(back.markers.unwrap().len(), test.len());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn bad_input_names_the_problem() {
+    let out = temp("bad");
+    let mut o = options(&out, Split::Val, 1);
+    o.data_dir = PathBuf::from("/nonexistent/data");
+    let e = generate(&o).unwrap_err();
+    assert!(e.contains("/nonexistent/data/bandai/val"), "{e}");
+    assert!(!out.join("val").exists());
+    assert!(Split::parse("trian").unwrap_err().contains("trian"));
+    assert_eq!(
+        bandai_labels("dataset-2_raise-up-both-hands_elderly_003.bvh.gz").unwrap(),
+        ("raise-up-both-hands".into(), "elderly".into(), "003".into())
+    );
+    assert!(bandai_labels("walk.bvh.gz").is_err());
+    assert!(DatasetTruth::load(Path::new("/nonexistent")).is_err());
+    assert!(Predictions::load(&out).is_err());
+}
