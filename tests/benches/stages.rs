@@ -155,13 +155,7 @@ fn main() {
             decode_com3d(&heatmaps, &n, &mut kps)
         }));
     }
-    let mut frame = PoseFrame {
-        sequence: 1,
-        trigger_time_nanos: 123,
-        flags: 0,
-        markers: HVec::new(),
-        joints: HVec::new(),
-    };
+    let mut frame = PoseFrame::new(1);
     for (i, k) in kps.iter().take(MARKER_COUNT).enumerate() {
         let _ = frame.markers.push(MarkerSample {
             label: i as u8,
@@ -180,7 +174,7 @@ fn main() {
     }
     let mut buf = [0u8; MAX_DATAGRAM_BYTES];
     timings.push(time("encode: pose frame (postcard)", 5000, || {
-        encode(&frame, &mut buf).map(|b| b.len()).ok()
+        encode(0, &frame, &mut buf).map(|b| b.len()).ok()
     }));
     let mut pipe = Box::new(CloudPipeline::new(PipelineConfig::default(), volume));
     timings.push(time(
