@@ -7,4 +7,5 @@ pub mod eval;
 pub mod golden;
 pub mod npy;
 pub mod placement_fit;
+pub mod protocol_vectors;
 pub mod snapshot;

@@ -151,7 +151,10 @@ impl fmt::Display for WireError {
             Self::TrailingBytes => write!(f, "datagram has bytes after its payload"),
             Self::BadMagic => write!(f, "not a democap datagram (bad magic)"),
             Self::UnsupportedVersion { major } => {
-                write!(f, "protocol major version {major} is not supported (this reader: 1)")
+                write!(
+                    f,
+                    "protocol major version {major} is not supported (this reader: 1)"
+                )
             }
             Self::Malformed => write!(f, "payload is not a valid pose frame"),
         }
