@@ -4,8 +4,10 @@
 pub mod baselines;
 pub mod dataset;
 pub mod eval;
+pub mod export;
 pub mod golden;
 pub mod npy;
 pub mod placement_fit;
 pub mod protocol_vectors;
+pub mod recv;
 pub mod snapshot;

@@ -1,0 +1,98 @@
+//! The box's binary crate: CLI, adapter choice and the run loop. A library too, so the
+//! end-to-end tests can run the box in-process.
+//!
+//! Exit codes follow sysexits(3), so systemd and scripts can act on them: 0 ok, 2 usage,
+//! 66 an input file is missing or unreadable, 70 internal error, 78 bad configuration.
+
+use std::path::PathBuf;
+
+pub mod control;
+pub mod output;
+pub mod run;
+
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    /// Rig description (TOML) for the simulated rig; the built-in four-camera cross if not
+    /// given.
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// Stop after this many frame sets (default: run until Ctrl-C / SIGTERM).
+    #[arg(long)]
+    pub frames: Option<u64>,
+    /// Run as fast as the CPU allows instead of at the camera rate.
+    #[arg(long)]
+    pub fast: bool,
+    /// Turn every simulated noise source off.
+    #[arg(long)]
+    pub no_noise: bool,
+    /// Seed for the simulated rig and its motion (overrides the rig file's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Seconds between status lines.
+    #[arg(long, default_value_t = 1.0)]
+    pub status_interval_secs: f64,
+    /// Where pose frames go (IP:port, a multicast group works too), or `off`.
+    #[arg(long, default_value = "127.0.0.1:9750")]
+    pub udp: String,
+    /// TTL of multicast pose frames.
+    #[arg(long, default_value_t = 1)]
+    pub multicast_ttl: u32,
+    /// Address of the control/status endpoint (HTTP/JSON), or `off`.
+    #[arg(long, default_value = "127.0.0.1:9780")]
+    pub http: String,
+    /// Address the box answers discovery requests on, or `off`.
+    #[arg(long, default_value = "127.0.0.1:9751")]
+    pub discovery: String,
+    /// Folder for recordings started from the control endpoint.
+    #[arg(long, default_value = "recordings")]
+    pub record_dir: std::path::PathBuf,
+}
+
+impl Default for RunArgs {
+    fn default() -> Self {
+        Self {
+            rig: None,
+            frames: None,
+            fast: false,
+            no_noise: false,
+            seed: None,
+            status_interval_secs: 1.0,
+            udp: "127.0.0.1:9750".into(),
+            multicast_ttl: 1,
+            http: "127.0.0.1:9780".into(),
+            discovery: "127.0.0.1:9751".into(),
+            record_dir: "recordings".into(),
+        }
+    }
+}
+
+/// A failure with the exit code it maps to.
+#[derive(Debug)]
+pub enum AppError {
+    /// Bad configuration (78).
+    Config(String),
+    /// A file could not be read (66).
+    Input(String),
+    /// Anything else (70).
+    Internal(String),
+}
+
+impl AppError {
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Self::Config(_) => 78,
+            Self::Input(_) => 66,
+            Self::Internal(_) => 70,
+        }
+    }
+}
+
+impl std::fmt::Display for AppError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Config(m) => write!(f, "configuration error: {m}"),
+            Self::Input(m) => write!(f, "cannot read input: {m}"),
+            Self::Internal(m) => write!(f, "internal error: {m}"),
+        }
+    }
+}
