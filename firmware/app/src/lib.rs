@@ -43,6 +43,9 @@ pub struct RunArgs {
     /// Address the box answers discovery requests on, or `off`.
     #[arg(long, default_value = "127.0.0.1:9751")]
     pub discovery: String,
+    /// Where OSC bundles of the joints go (IP:port), or `off`.
+    #[arg(long, default_value = "off")]
+    pub osc: String,
     /// Folder for recordings started from the control endpoint.
     #[arg(long, default_value = "recordings")]
     pub record_dir: std::path::PathBuf,
@@ -61,6 +64,7 @@ impl Default for RunArgs {
             multicast_ttl: 1,
             http: "127.0.0.1:9780".into(),
             discovery: "127.0.0.1:9751".into(),
+            osc: "off".into(),
             record_dir: "recordings".into(),
         }
     }

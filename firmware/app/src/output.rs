@@ -15,8 +15,6 @@ use democap_core::wire::{MAX_DATAGRAM_BYTES, PoseFrame, WireError, encode};
 pub struct PoseSender {
     socket: UdpSocket,
     destination: SocketAddr,
-    buf: [u8; MAX_DATAGRAM_BYTES],
-    len: usize,
     pub sent: u64,
     pub errors: u64,
 }
@@ -38,22 +36,27 @@ impl PoseSender {
         Ok(Self {
             socket,
             destination,
-            buf: [0; MAX_DATAGRAM_BYTES],
-            len: 0,
             sent: 0,
             errors: 0,
         })
     }
 
-    /// Encodes and sends; returns the datagram (for the recorder) or the encoding error.
-    pub fn send(&mut self, flags: u16, frame: &PoseFrame) -> Result<&[u8], WireError> {
-        self.len = encode(flags, frame, &mut self.buf)?.len();
-        match self.socket.send_to(&self.buf[..self.len], self.destination) {
+    /// Sends one encoded datagram (see [`encode_frame`]); a send error is counted.
+    pub fn send(&mut self, datagram: &[u8]) {
+        match self.socket.send_to(datagram, self.destination) {
             Ok(_) => self.sent += 1,
             Err(_) => self.errors += 1,
         }
-        Ok(&self.buf[..self.len])
     }
+}
+
+/// Encodes a frame into the loop's datagram buffer.
+pub fn encode_frame<'b>(
+    flags: u16,
+    frame: &PoseFrame,
+    buf: &'b mut [u8; MAX_DATAGRAM_BYTES],
+) -> Result<&'b [u8], WireError> {
+    encode(flags, frame, buf)
 }
 
 type Record = ([u8; MAX_DATAGRAM_BYTES], u16);

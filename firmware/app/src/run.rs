@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use democap_board::MonotonicClock;
 use democap_core::body::{JOINT_COUNT, MARKER_COUNT};
+use democap_core::osc::{self, MAX_OSC_BYTES};
 use democap_core::pipeline::{CameraOutcome, CloudPipeline, FrameSetStats, PipelineConfig};
 use democap_core::ports::{Clock, ErrorKind, Trigger};
 use democap_core::wire::{
@@ -26,7 +27,7 @@ use democap_sim::{NoiseConfig, ProceduralWalk, RigConfig, SimRig};
 use glam::Vec3;
 
 use crate::control::{CameraStatus, Shared, Status, start_discovery, start_http};
-use crate::output::{PoseSender, Recorder};
+use crate::output::{PoseSender, Recorder, encode_frame};
 use crate::{AppError, RunArgs};
 
 /// Gate for counting a true marker as recovered in the status line, mm.
@@ -197,6 +198,7 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
     let udp = parse_addr("--udp", &args.udp)?;
     let http = parse_addr("--http", &args.http)?;
     let discovery = parse_addr("--discovery", &args.discovery)?;
+    let osc = parse_addr("--osc", &args.osc)?;
     let cfg = load_rig(args)?;
     eprintln!(
         "democap: no D415 support in this build yet (the devices issue adds it); running the \
@@ -249,6 +251,16 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         }
         None => None,
     };
+    let mut osc_out = match osc {
+        Some(dest) => {
+            eprintln!("democap: sending OSC joints to {dest}");
+            Some((
+                PoseSender::new(dest, args.multicast_ttl).map_err(AppError::Config)?,
+                [0u8; MAX_OSC_BYTES],
+            ))
+        }
+        None => None,
+    };
     let seed = cfg.seed;
     let frame_rate_hz = cfg.frame_rate_hz;
     let mut rig = SimRig::new(cfg, Arc::new(ProceduralWalk::new(seed)))
@@ -271,6 +283,7 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
     let mut latency_next = 0usize;
     let mut camera_failures = vec![0u64; models.len()];
     let mut frame = PoseFrame::new(0);
+    let mut datagram = [0u8; democap_core::wire::MAX_DATAGRAM_BYTES];
     let mut recorder: Option<Recorder> = None;
     let mut recorded_total = 0u64;
     let mut total = 0u64;
@@ -339,14 +352,24 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         frame.stamps.solved_offset_nanos = (solved_nanos - trigger_nanos) as u32;
         let sent_nanos = clock.now_nanos();
         frame.stamps.sent_offset_nanos = (sent_nanos - trigger_nanos) as u32;
-        if let Some(s) = sender.as_mut() {
-            match s.send(flags, &frame) {
-                Ok(datagram) => {
-                    if let Some(r) = recorder.as_mut() {
-                        r.record(datagram);
-                    }
+        match encode_frame(flags, &frame, &mut datagram) {
+            Ok(bytes) => {
+                if let Some(s) = sender.as_mut() {
+                    s.send(bytes);
                 }
-                Err(e) => eprintln!("democap: frame {total}: {e}"),
+                if let Some(r) = recorder.as_mut() {
+                    r.record(bytes);
+                }
+            }
+            Err(e) => eprintln!("democap: frame {total}: {e}"),
+        }
+        if let Some((out, buf)) = osc_out.as_mut() {
+            let unix_nanos = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos() as u64)
+                .ok();
+            if let Ok(bytes) = osc::encode_joints(&frame, osc::ntp_time_tag(unix_nanos), buf) {
+                out.send(bytes);
             }
         }
         let latency = sent_nanos - trigger_nanos;

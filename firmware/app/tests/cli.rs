@@ -18,6 +18,13 @@ fn run_on_the_simulated_rig_prints_status_and_exits_0() {
             "--fast",
             "--status-interval-secs",
             "0.2",
+            // Not the default ports: a box running on this machine must not fail the test.
+            "--udp",
+            "off",
+            "--http",
+            "off",
+            "--discovery",
+            "off",
         ])
         .output()
         .unwrap();

@@ -22,6 +22,7 @@ pub mod frame;
 pub mod fuse;
 pub mod math;
 pub mod normalize;
+pub mod osc;
 pub mod pipeline;
 pub mod ports;
 pub mod render;

@@ -1,0 +1,175 @@
+//! The control endpoint and discovery of a running (simulated) box, on loopback.
+#![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
+
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream, UdpSocket};
+use std::time::{Duration, Instant};
+
+use democap::RunArgs;
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn http(port: u16, method: &str, path: &str) -> (u16, serde_json::Value) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: localhost\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut text = String::new();
+    s.read_to_string(&mut text).unwrap();
+    let code: u16 = text
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap();
+    let body = text.split("\r\n\r\n").nth(1).unwrap_or("");
+    (
+        code,
+        serde_json::from_str(body).unwrap_or(serde_json::Value::Null),
+    )
+}
+
+fn wait_for(port: u16) {
+    let t = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "endpoint never came up"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn status_recording_errors_and_discovery() {
+    let http_port = free_port();
+    let disc_port = {
+        let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+        s.local_addr().unwrap().port()
+    };
+    let record_dir = std::env::temp_dir().join(format!("democap-rec-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&record_dir);
+    let dir = record_dir.clone();
+    let runner = std::thread::spawn(move || {
+        democap::run::run(&RunArgs {
+            frames: Some(150),
+            udp: "off".into(),
+            http: format!("127.0.0.1:{http_port}"),
+            discovery: format!("127.0.0.1:{disc_port}"),
+            status_interval_secs: 0.3,
+            record_dir: dir,
+            ..RunArgs::default()
+        })
+    });
+    wait_for(http_port);
+    std::thread::sleep(Duration::from_millis(800));
+    let (code, status) = http(http_port, "GET", "/status");
+    assert_eq!(code, 200);
+    assert!(status["frames"].as_u64().unwrap() > 0, "{status}");
+    assert_eq!(status["cameras"].as_array().unwrap().len(), 4);
+    assert_eq!(status["cameras"][0]["state"], "ok");
+    assert!(status["latency_ms_p50"].as_f64().unwrap() > 0.0);
+    let (code, config) = http(http_port, "GET", "/config");
+    assert_eq!(code, 200);
+    assert_eq!(config["frame_rate_hz"], 30.0);
+    let (code, err) = http(http_port, "GET", "/nope");
+    assert_eq!(code, 404);
+    assert!(err["error"].as_str().unwrap().contains("/nope"));
+    let (code, err) = http(http_port, "POST", "/status");
+    assert_eq!(code, 405);
+    assert!(err["error"].is_string());
+    let (code, _) = http(http_port, "POST", "/recording/start");
+    assert_eq!(code, 202);
+    std::thread::sleep(Duration::from_millis(1000));
+    let (_, status) = http(http_port, "GET", "/status");
+    assert!(status["recording"].is_string(), "{status}");
+    let (code, _) = http(http_port, "POST", "/recording/stop");
+    assert_eq!(code, 202);
+    // Discovery answers with name, version and ports.
+    let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    s.send_to(b"DMCP?", ("127.0.0.1", disc_port)).unwrap();
+    let mut buf = [0u8; 1024];
+    let (n, _) = s.recv_from(&mut buf).unwrap();
+    let reply: serde_json::Value = serde_json::from_slice(&buf[..n]).unwrap();
+    assert_eq!(reply["name"], "democap");
+    assert_eq!(reply["http_port"].as_u64().unwrap(), http_port as u64);
+    // Anything else gets no answer.
+    s.send_to(b"hello", ("127.0.0.1", disc_port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_millis(300)))
+        .unwrap();
+    assert!(s.recv_from(&mut buf).is_err());
+    runner.join().unwrap().unwrap();
+    // The recording holds length-prefixed datagrams that decode.
+    let file = std::fs::read_dir(&record_dir)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let bytes = std::fs::read(&file).unwrap();
+    let mut pos = 0;
+    let mut frames = 0;
+    while pos < bytes.len() {
+        let n = u16::from_le_bytes([bytes[pos], bytes[pos + 1]]) as usize;
+        democap_core::wire::decode(&bytes[pos + 2..pos + 2 + n]).unwrap();
+        pos += 2 + n;
+        frames += 1;
+    }
+    assert!(frames > 10, "{frames} frames recorded");
+    let _ = std::fs::remove_dir_all(&record_dir);
+}
+
+#[test]
+fn a_bad_address_is_a_config_error() {
+    let r = democap::run::run(&RunArgs {
+        frames: Some(1),
+        udp: "not-an-address".into(),
+        ..RunArgs::default()
+    });
+    let e = r.unwrap_err();
+    assert_eq!(e.exit_code(), 78);
+    assert!(e.to_string().contains("--udp"), "{e}");
+}
+
+#[test]
+fn osc_bundles_carry_every_joint() {
+    let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let port = s.local_addr().unwrap().port();
+    let runner = std::thread::spawn(move || {
+        democap::run::run(&RunArgs {
+            frames: Some(5),
+            fast: true,
+            udp: "off".into(),
+            http: "off".into(),
+            discovery: "off".into(),
+            osc: format!("127.0.0.1:{port}"),
+            ..RunArgs::default()
+        })
+    });
+    let mut buf = [0u8; 4096];
+    let (n, _) = s.recv_from(&mut buf).unwrap();
+    runner.join().unwrap().unwrap();
+    let (_, packet) = rosc::decoder::decode_udp(&buf[..n]).unwrap();
+    let rosc::OscPacket::Bundle(b) = packet else {
+        panic!("not a bundle")
+    };
+    assert_eq!(b.content.len(), 19);
+    let rosc::OscPacket::Message(m) = &b.content[0] else {
+        panic!("not a message")
+    };
+    assert_eq!(m.addr, "/democap/joint/Hips");
+    let rosc::OscType::Float(y) = m.args[1] else {
+        panic!("y is not a float")
+    };
+    assert!(y > 700.0 && y < 1200.0, "hips at {y} mm");
+}
