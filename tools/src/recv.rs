@@ -172,9 +172,24 @@ pub fn receive(socket: &UdpSocket, opts: &RecvOptions) -> Result<RecvSummary, St
                 .sum::<f64>()
                 / d.frame.joints.len().max(1) as f64
                 / 255.0;
+            let weakest = d
+                .frame
+                .joints
+                .iter()
+                .min_by_key(|j| j.confidence)
+                .map(|j| {
+                    format!(
+                        ", weakest {} {:.2}",
+                        democap_core::body::JOINT_NAMES
+                            .get(j.joint as usize)
+                            .unwrap_or(&"?"),
+                        j.confidence as f64 / 255.0
+                    )
+                })
+                .unwrap_or_default();
             eprintln!(
                 "recv: {:.1} fps, box latency p50 {p50:.2} ms, {} frames, {} missed, {} rejected, \
-                 {} markers, mean joint confidence {conf:.2}{}",
+                 {} markers, joint confidence mean {conf:.2}{weakest}{}",
                 line_frames as f64 / secs,
                 summary.received,
                 summary.missed,
