@@ -17,7 +17,7 @@ for crate in $(cargo tree -p democap-core -e normal --prefix none --offline 2>/d
 done
 
 # No adapter, model or tool crate may depend on the binary.
-for pkg in democap-board democap-sim democap-tools; do
+for pkg in democap-board democap-sim democap-tools democap-calib; do
     if cargo tree -p "$pkg" -e normal --prefix none --offline 2>/dev/null \
         | grep -q '^democap v'; then
         echo "check-deps: $pkg depends on the app crate 'democap'" >&2

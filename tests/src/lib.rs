@@ -5,6 +5,7 @@
     reason = "test support: a panic here is a failed test, with its message"
 )]
 
+pub mod calib;
 pub mod reference;
 
 use std::sync::Arc;

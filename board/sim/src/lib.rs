@@ -28,6 +28,7 @@ pub mod motion;
 pub mod placement;
 mod placement_table;
 pub mod points;
+pub mod props;
 pub mod rng;
 pub mod subject;
 pub mod trigger;

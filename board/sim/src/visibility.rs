@@ -86,8 +86,9 @@ pub fn place_markers(
         }
         let dist = c.length();
         let to_camera = -c / dist;
+        // A zero normal is a free sphere (a calibration prop): visible from every side.
         let normal = camera_from_world.transform_vector3(m.normal);
-        if normal.dot(to_camera) < cos_max {
+        if normal.length_squared() > 0.5 && normal.dot(to_camera) < cos_max {
             continue;
         }
         let dir = c / dist;

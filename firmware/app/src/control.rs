@@ -45,6 +45,10 @@ pub struct Status {
     pub cameras: Vec<CameraStatus>,
     pub sync: String,
     pub calibration: String,
+    /// Per camera from the calibration file: grade and reprojection error.
+    pub calibration_grades: Vec<String>,
+    /// "camera N moved: recalibrate" while a camera disagrees with its calibration.
+    pub bumps: Vec<String>,
     pub recording: Option<String>,
     pub recorded_frames: u64,
 }

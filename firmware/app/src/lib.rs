@@ -2,10 +2,12 @@
 //! end-to-end tests can run the box in-process.
 //!
 //! Exit codes follow sysexits(3), so systemd and scripts can act on them: 0 ok, 2 usage,
-//! 66 an input file is missing or unreadable, 70 internal error, 78 bad configuration.
+//! 65 the data cannot give a good result (a refused calibration), 66 an input file is
+//! missing or unreadable, 70 internal error, 78 bad configuration.
 
 use std::path::PathBuf;
 
+pub mod calibrate;
 pub mod control;
 pub mod output;
 pub mod run;
@@ -46,6 +48,10 @@ pub struct RunArgs {
     /// Where OSC bundles of the joints go (IP:port), or `off`.
     #[arg(long, default_value = "off")]
     pub osc: String,
+    /// Calibration file (from `democap calibrate`) to use instead of the simulator's exact
+    /// camera poses; its cameras are watched for bumps.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
     /// Folder for recordings started from the control endpoint.
     #[arg(long, default_value = "recordings")]
     pub record_dir: std::path::PathBuf,
@@ -65,6 +71,7 @@ impl Default for RunArgs {
             http: "127.0.0.1:9780".into(),
             discovery: "127.0.0.1:9751".into(),
             osc: "off".into(),
+            calibration: None,
             record_dir: "recordings".into(),
         }
     }
@@ -79,6 +86,8 @@ pub enum AppError {
     Input(String),
     /// Anything else (70).
     Internal(String),
+    /// The data cannot give a good result (65), e.g. a calibration refused with reasons.
+    Data(String),
 }
 
 impl AppError {
@@ -87,6 +96,7 @@ impl AppError {
             Self::Config(_) => 78,
             Self::Input(_) => 66,
             Self::Internal(_) => 70,
+            Self::Data(_) => 65,
         }
     }
 }
@@ -97,6 +107,7 @@ impl std::fmt::Display for AppError {
             Self::Config(m) => write!(f, "configuration error: {m}"),
             Self::Input(m) => write!(f, "cannot read input: {m}"),
             Self::Internal(m) => write!(f, "internal error: {m}"),
+            Self::Data(m) => write!(f, "{m}"),
         }
     }
 }

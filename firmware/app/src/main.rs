@@ -20,12 +20,15 @@ enum Command {
     /// Run the capture loop (the default). With no cameras attached it runs the built-in
     /// simulated rig.
     Run(RunArgs),
+    /// Calibrate the cameras: wave the wand, lay the L-frame on the floor.
+    Calibrate(democap::calibrate::CalibrateArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Run(args)) => run::run(&args),
+        Some(Command::Calibrate(args)) => democap::calibrate::calibrate(&args),
         None => run::run(&RunArgs::default()),
     };
     match result {

@@ -12,6 +12,8 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use democap_board::MonotonicClock;
+use democap_calib::bump::BumpMonitor;
+use democap_calib::file::CalibrationFile;
 use democap_core::body::{JOINT_COUNT, MARKER_COUNT};
 use democap_core::osc::{self, MAX_OSC_BYTES};
 use democap_core::pipeline::{CameraOutcome, CloudPipeline, FrameSetStats, PipelineConfig};
@@ -265,7 +267,43 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
     let frame_rate_hz = cfg.frame_rate_hz;
     let mut rig = SimRig::new(cfg, Arc::new(ProceduralWalk::new(seed)))
         .map_err(|e| AppError::Config(e.to_string()))?;
-    let models = rig.camera_models();
+    let mut models = rig.camera_models();
+    let mut calibration_summary = "simulated rig (exact poses)".to_string();
+    let mut calibration_grades = Vec::new();
+    if let Some(path) = &args.calibration {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| AppError::Input(format!("{}: {e}", path.display())))?;
+        let file = CalibrationFile::from_toml(&text)
+            .map_err(|e| AppError::Config(format!("{}: {e}", path.display())))?;
+        let serials: Vec<(u8, String)> = models
+            .iter()
+            .map(|m| (m.id(), format!("SIM-{}", m.id())))
+            .collect();
+        let connected: Vec<(u8, &str)> = serials.iter().map(|(i, s)| (*i, s.as_str())).collect();
+        file.check_serials(&connected)
+            .map_err(|e| AppError::Config(format!("{}: {e}", path.display())))?;
+        for m in models.iter_mut() {
+            if let Some(entry) = file.camera.iter().find(|c| c.id == m.id()) {
+                *m = entry.model().map_err(|e| {
+                    AppError::Config(format!("{}: camera {}: {e}", path.display(), m.id()))
+                })?;
+            }
+        }
+        calibration_grades = file
+            .camera
+            .iter()
+            .map(|c| {
+                format!(
+                    "camera {}: grade {} ({:.2} px)",
+                    c.id, c.grade, c.residual_px
+                )
+            })
+            .collect();
+        calibration_summary = format!("{} (made {})", path.display(), file.date);
+        eprintln!("democap: using calibration {calibration_summary}");
+    }
+    let mut bump = BumpMonitor::new(models.clone());
+    let mut bump_said: Vec<String> = Vec::new();
     let names: Vec<String> = rig.cameras.iter().map(|c| c.name().to_string()).collect();
     let mut pipe = Box::new(CloudPipeline::new(PipelineConfig::default(), rig.volume));
     let clock = MonotonicClock;
@@ -336,6 +374,14 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         let t1 = Instant::now();
         let stats = pipe.capture_and_process(&mut rig.cameras, &models);
         let solved_nanos = clock.now_nanos();
+        bump.add(pipe.observations().as_slice());
+        let said = bump.messages();
+        if said != bump_said {
+            for m in said.iter().filter(|m| !bump_said.contains(m)) {
+                eprintln!("democap: {m}");
+            }
+            bump_said = said;
+        }
         let t2 = Instant::now();
         truth_frame(&rig, &stats, total as u32, &mut frame);
         let mut flags = FLAG_SIMULATED | FLAG_SIMULATED_TRUTH;
@@ -441,7 +487,9 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
                         })
                         .collect(),
                     sync: "simulated trigger (exact)".into(),
-                    calibration: "simulated rig (exact poses)".into(),
+                    calibration: calibration_summary.clone(),
+                    calibration_grades: calibration_grades.clone(),
+                    bumps: bump_said.clone(),
                     recording: recorder.as_ref().map(|r| r.path.display().to_string()),
                     recorded_frames: recorded_total + recorder.as_ref().map_or(0, |r| r.queued),
                 };
