@@ -34,5 +34,10 @@ if cargo tree -p democap-board -e normal --prefix none --offline | grep -q '^dem
     echo "check-deps: democap-board depends on democap-sim" >&2
     status=1
 fi
+# Calibration runs on the box: it uses the core only, never the simulator.
+if cargo tree -p democap-calib -e normal --prefix none --offline | grep -q '^democap-sim v'; then
+    echo "check-deps: democap-calib depends on democap-sim" >&2
+    status=1
+fi
 [ "$status" -eq 0 ] && echo "check-deps: crate map arrows hold"
 exit "$status"

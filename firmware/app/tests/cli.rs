@@ -77,13 +77,23 @@ fn calibrate_then_run_with_the_calibration_and_refuse_other_cameras() {
     let dir = std::env::temp_dir().join(format!("democap-calib-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let cal = dir.join("calibration.toml");
-    let out = democap().args(["calibrate", "--out"]).arg(&cal).output().unwrap();
+    let out = democap()
+        .args(["calibrate", "--out"])
+        .arg(&cal)
+        .output()
+        .unwrap();
     let report = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert_eq!(report.matches("| SIM-").count(), 4, "{report}");
     assert!(report.contains("| A |"), "{report}");
     let out = democap()
-        .args(["run", "--frames", "20", "--fast", "--udp", "off", "--http", "off"])
+        .args([
+            "run", "--frames", "20", "--fast", "--udp", "off", "--http", "off",
+        ])
         .args(["--discovery", "off", "--calibration"])
         .arg(&cal)
         .output()
@@ -94,7 +104,9 @@ fn calibrate_then_run_with_the_calibration_and_refuse_other_cameras() {
     assert!(!stderr.contains("moved: recalibrate"), "{stderr}");
     // A calibration made with other cameras is refused, naming the camera.
     let other = dir.join("other.toml");
-    let text = std::fs::read_to_string(&cal).unwrap().replace("SIM-2", "842412345678");
+    let text = std::fs::read_to_string(&cal)
+        .unwrap()
+        .replace("SIM-2", "842412345678");
     std::fs::write(&other, text).unwrap();
     let out = democap()
         .args(["run", "--frames", "1", "--calibration"])
@@ -103,7 +115,10 @@ fn calibrate_then_run_with_the_calibration_and_refuse_other_cameras() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(78), "{stderr}");
-    assert!(stderr.contains("camera 2") && stderr.contains("recalibrate"), "{stderr}");
+    assert!(
+        stderr.contains("camera 2") && stderr.contains("recalibrate"),
+        "{stderr}"
+    );
     // Equal wand spacings are refused before any waving.
     let objects = dir.join("objects.toml");
     std::fs::write(
@@ -111,7 +126,11 @@ fn calibrate_then_run_with_the_calibration_and_refuse_other_cameras() {
         "[wand]\na_to_middle_mm = 250.0\nmiddle_to_b_mm = 250.0\n[lframe]\nx_arm_mm = 400.0\nz_arm_mm = 600.0\nmarker_radius_mm = 7.0\n",
     )
     .unwrap();
-    let out = democap().args(["calibrate", "--objects"]).arg(&objects).output().unwrap();
+    let out = democap()
+        .args(["calibrate", "--objects"])
+        .arg(&objects)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(78));
     assert!(String::from_utf8_lossy(&out.stderr).contains("ends apart"));
     let _ = std::fs::remove_dir_all(&dir);
