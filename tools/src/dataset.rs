@@ -15,7 +15,7 @@ use democap_core::fuse::{FusionConfig, RawCloud, fuse_observations};
 use democap_sim::RigConfig;
 use democap_sim::body::{BodyPose, MarkerState, markers};
 use democap_sim::bvh::{Bvh, JointTrack, SkeletonMap};
-use democap_sim::clip::ClipMotion;
+use democap_sim::clip::{ClipMotion, wrap_shift};
 use democap_sim::markers_file::MarkerTrajectories;
 use democap_sim::placement::joint_orientations;
 use democap_sim::points::PointSim;
@@ -248,23 +248,14 @@ pub fn generate(opts: &DatasetOptions) -> Result<DatasetSummary, String> {
                 ));
             }
             // The take walks across the room: centre it in the volume.
-            let n = track.len() as f32;
-            let mean = track
-                .joints_mm
-                .iter()
-                .map(|j| j[democap_core::body::joint::HIPS])
-                .sum::<Vec3>()
-                / n;
+            let mean = track.mean_hips_mm();
             let shift = Vec3::new(-mean.x, 0.0, -mean.z);
             let step = (1.0 / DATASET_FPS / track.frame_time_secs).round().max(1.0) as usize;
             let mut frames = 0;
             for (f, j) in track.joints_mm.iter().enumerate().step_by(step) {
                 // Centred, and the path wrapped into the capture space as for Bandai clips.
                 let hips = j[democap_core::body::joint::HIPS] + shift;
-                let h = WRAP_HALF_EXTENT_MM;
-                let wrap = |v: f32| (v + h).rem_euclid(2.0 * h) - h;
-                let frame_shift =
-                    shift + Vec3::new(wrap(hips.x) - hips.x, 0.0, wrap(hips.z) - hips.z);
+                let frame_shift = shift + wrap_shift(hips, WRAP_HALF_EXTENT_MM);
                 let joints = j.map(|p| p + frame_shift);
                 let mut real = [Vec3::NAN; MARKER_COUNT];
                 for (r, c) in real.iter_mut().zip(columns.iter()) {

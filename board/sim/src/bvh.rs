@@ -483,6 +483,15 @@ impl JointTrack {
     pub fn is_empty(&self) -> bool {
         self.joints_mm.is_empty()
     }
+
+    /// Mean hips position over the clip (zero for an empty clip).
+    pub fn mean_hips_mm(&self) -> Vec3 {
+        self.joints_mm
+            .iter()
+            .map(|j| j[democap_core::body::joint::HIPS])
+            .sum::<Vec3>()
+            / self.len().max(1) as f32
+    }
 }
 
 #[cfg(test)]

@@ -26,13 +26,7 @@ pub struct ClipMotion {
 
 impl ClipMotion {
     pub fn new(track: JointTrack, subject: Subject, yaw: f32, centre_mm: Vec3) -> Self {
-        let n = track.len().max(1) as f32;
-        let mean = track
-            .joints_mm
-            .iter()
-            .map(|j| j[democap_core::body::joint::HIPS])
-            .sum::<Vec3>()
-            / n;
+        let mean = track.mean_hips_mm();
         let rotation = Quat::from_rotation_y(yaw);
         let mean_rotated = rotation * Vec3::new(mean.x, 0.0, mean.z);
         let translation = Vec3::new(
@@ -81,15 +75,21 @@ impl ClipMotion {
             *s = self.rotation * p + self.translation;
         }
         if let Some(h) = self.wrap_half_extent_mm {
-            let hips = src[democap_core::body::joint::HIPS] - self.centre_mm;
-            let wrap = |v: f32| (v + h).rem_euclid(2.0 * h) - h;
-            let shift = Vec3::new(wrap(hips.x) - hips.x, 0.0, wrap(hips.z) - hips.z);
+            let shift = wrap_shift(src[democap_core::body::joint::HIPS] - self.centre_mm, h);
             for s in src.iter_mut() {
                 *s += shift;
             }
         }
         self.subject.apply(&src, out);
     }
+}
+
+/// The horizontal shift that wraps `offset` (hips minus centre) into the square of
+/// `half_extent_mm` around the centre.
+pub fn wrap_shift(offset: Vec3, half_extent_mm: f32) -> Vec3 {
+    let h = half_extent_mm;
+    let wrap = |v: f32| (v + h).rem_euclid(2.0 * h) - h;
+    Vec3::new(wrap(offset.x) - offset.x, 0.0, wrap(offset.z) - offset.z)
 }
 
 impl MotionSource for ClipMotion {
