@@ -11,11 +11,12 @@ fi
 rustup component list --installed | grep -q '^clippy' || rustup component add clippy
 rustup component list --installed | grep -q '^rustfmt' || rustup component add rustfmt
 
-# Python for the golden-vector check of the NumPy reference (tools/python).
+# Python for the golden-vector check of the NumPy reference and the independent readers of
+# the recorder's exports (tools/python/requirements.txt).
 if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
-if ! .venv/bin/python -c 'import numpy' 2>/dev/null; then
+if ! .venv/bin/python -c 'import numpy, ezc3d, bvh' 2>/dev/null; then
     .venv/bin/python -m pip install --quiet --disable-pip-version-check \
         -r tools/python/requirements.txt
 fi
