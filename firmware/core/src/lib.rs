@@ -16,6 +16,7 @@
 extern crate std;
 
 pub mod body;
+pub mod d415;
 pub mod decode;
 pub mod detect;
 pub mod frame;
@@ -26,6 +27,7 @@ pub mod osc;
 pub mod pipeline;
 pub mod ports;
 pub mod render;
+pub mod sync;
 pub mod wire;
 
 pub use glam;
