@@ -2,9 +2,13 @@
 //! that the simulator (`democap-sim`) implements too; the pipeline never knows which it has.
 //!
 //! - [`MonotonicClock`]: the host's `CLOCK_MONOTONIC` ([`democap_core::ports::Clock`]).
+//! - [`d415`]: the hardware-monitor client over a transport trait (with a replaying fake)
+//!   and the per-camera device state machine.
 //!
-//! The D415 camera source (rusb + V4L2) and the GPIO trigger (gpiod) are the devices issue's
-//! work and land here, behind `CameraSource` and `Trigger`.
+//! Still to come with the devices issue: the rusb transport and enumeration, V4L2 streaming
+//! behind `CameraSource`, and the GPIO trigger (gpiod) behind `Trigger`.
+
+pub mod d415;
 
 use democap_core::ports::Clock;
 use rustix::time::{ClockId, clock_gettime};

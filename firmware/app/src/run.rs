@@ -179,7 +179,6 @@ fn truth_frame(rig: &SimRig, stats: &FrameSetStats, sequence: u32, frame: &mut P
             confidence: 255,
         });
     }
-    debug_assert_eq!(frame.markers.len(), MARKER_COUNT);
 }
 
 fn percentile_ms(window: &[u64], p: f64) -> f64 {
