@@ -4,11 +4,15 @@
 //! - [`MonotonicClock`]: the host's `CLOCK_MONOTONIC` ([`democap_core::ports::Clock`]).
 //! - [`d415`]: the hardware-monitor client over a transport trait (with a replaying fake)
 //!   and the per-camera device state machine.
+//! - [`usb`]: finding the D415s through sysfs (port path, serial, speed, video nodes).
+//! - [`profile`]: board profiles (GPIO chip and lines, USB 3 controllers).
 //!
 //! Still to come with the devices issue: the rusb transport and enumeration, V4L2 streaming
 //! behind `CameraSource`, and the GPIO trigger (gpiod) behind `Trigger`.
 
 pub mod d415;
+pub mod profile;
+pub mod usb;
 
 use democap_core::ports::Clock;
 use rustix::time::{ClockId, clock_gettime};

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 
 pub mod calibrate;
 pub mod control;
+pub mod devices;
 pub mod output;
 pub mod run;
 

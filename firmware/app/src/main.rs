@@ -22,6 +22,8 @@ enum Command {
     Run(RunArgs),
     /// Calibrate the cameras: wave the wand, lay the L-frame on the floor.
     Calibrate(democap::calibrate::CalibrateArgs),
+    /// List the cameras on the bus and the board's GPIO lines.
+    Devices(democap::devices::DevicesArgs),
 }
 
 fn main() -> ExitCode {
@@ -29,6 +31,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Some(Command::Run(args)) => run::run(&args),
         Some(Command::Calibrate(args)) => democap::calibrate::calibrate(&args),
+        Some(Command::Devices(args)) => democap::devices::devices(&args),
         None => run::run(&RunArgs::default()),
     };
     match result {

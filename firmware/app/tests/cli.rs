@@ -135,3 +135,25 @@ fn calibrate_then_run_with_the_calibration_and_refuse_other_cameras() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("ends apart"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn devices_with_none_present_says_so_and_exits_0() {
+    let empty = std::env::temp_dir().join(format!("democap-nosys-{}", std::process::id()));
+    let out = democap()
+        .arg("devices")
+        .env("DEMOCAP_SYSFS", &empty)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success());
+    assert!(stdout.contains("no D415 found"), "{stdout}");
+    assert!(
+        stdout.contains("trigger line 17 (header pin 11)"),
+        "{stdout}"
+    );
+    let out = democap()
+        .args(["devices", "--profile", "rpi4"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(78));
+}
