@@ -6,11 +6,13 @@
 //!   and the per-camera device state machine.
 //! - [`usb`]: finding the D415s through sysfs (port path, serial, speed, video nodes).
 //! - [`profile`]: board profiles (GPIO chip and lines, USB 3 controllers).
+//! - [`gpio`]: the hardware trigger on a GPIO line (gpiod), absolute deadlines.
 //!
-//! Still to come with the devices issue: the rusb transport and enumeration, V4L2 streaming
-//! behind `CameraSource`, and the GPIO trigger (gpiod) behind `Trigger`.
+//! Still to come with the devices issue: the rusb transport, V4L2 streaming behind
+//! `CameraSource`, and the trigger's loop-back jitter measurement.
 
 pub mod d415;
+pub mod gpio;
 pub mod profile;
 pub mod usb;
 

@@ -1,0 +1,177 @@
+//! The hardware trigger: ~100 us pulses on a GPIO output line (through the 1.8 V level
+//! shifter, docs/wiring.md) at the nominal frame rate, on absolute deadlines of
+//! CLOCK_MONOTONIC, each pulse's timestamp recorded. Implements the core's `Trigger`, like
+//! the simulated trigger.
+//!
+//! Not exercised on this machine (no GPIO chip here); `tests/gpio_trigger.rs` runs against a
+//! kernel `gpio-sim` chip where the environment provides one (the field issue's emulated
+//! boot), and is ignored elsewhere.
+
+use std::fmt;
+
+use democap_core::ports::{Clock, Error, ErrorKind, Trigger, TriggerPulse};
+use rustix::thread::clock_nanosleep_absolute;
+use rustix::time::{ClockId, Timespec};
+
+use crate::MonotonicClock;
+
+/// Width of each pulse (a slave D415 wants ~100 us).
+pub const PULSE_WIDTH_NANOS: u64 = 100_000;
+
+#[derive(Debug)]
+pub enum GpioError {
+    /// No GPIO chip with this label.
+    NoChip {
+        label: String,
+    },
+    /// The line could not be requested (busy: another consumer holds it; or absent).
+    Line {
+        line: u32,
+        message: String,
+    },
+    /// Setting the value failed.
+    Write {
+        message: String,
+    },
+    BadRate,
+}
+
+impl fmt::Display for GpioError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::NoChip { label } => write!(
+                f,
+                "no GPIO chip labelled '{label}' (check the board profile with gpiodetect)"
+            ),
+            Self::Line { line, message } => write!(
+                f,
+                "cannot use GPIO line {line} ({message}); is another program holding it?"
+            ),
+            Self::Write { message } => write!(f, "GPIO write failed: {message}"),
+            Self::BadRate => write!(f, "trigger frame rate must be in (0, 300] Hz"),
+        }
+    }
+}
+
+impl std::error::Error for GpioError {}
+
+impl Error for GpioError {
+    fn kind(&self) -> ErrorKind {
+        match self {
+            Self::NoChip { .. } => ErrorKind::Disconnected,
+            Self::Line { .. } => ErrorKind::Busy,
+            _ => ErrorKind::Other,
+        }
+    }
+}
+
+/// The first GPIO chip whose label is `label`.
+pub fn find_chip(label: &str) -> Result<gpiod::Chip, GpioError> {
+    let no_chip = || GpioError::NoChip {
+        label: label.to_string(),
+    };
+    let paths = gpiod::Chip::list_devices().map_err(|_| no_chip())?;
+    paths
+        .into_iter()
+        .filter_map(|p| gpiod::Chip::new(p).ok())
+        .find(|c| c.label() == label)
+        .ok_or_else(no_chip)
+}
+
+/// Pulses on absolute deadlines.
+pub struct GpioTrigger {
+    line: gpiod::Lines<gpiod::Output>,
+    line_id: u32,
+    frame_rate_hz: f32,
+    start_nanos: u64,
+    next_index: u64,
+    clock: MonotonicClock,
+}
+
+impl fmt::Debug for GpioTrigger {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("GpioTrigger")
+            .field("line", &self.line_id)
+            .field("frame_rate_hz", &self.frame_rate_hz)
+            .field("next_index", &self.next_index)
+            .finish_non_exhaustive()
+    }
+}
+
+fn timespec(nanos: u64) -> Timespec {
+    Timespec {
+        tv_sec: (nanos / 1_000_000_000) as _,
+        tv_nsec: (nanos % 1_000_000_000) as _,
+    }
+}
+
+impl GpioTrigger {
+    /// Requests `line` of `chip` as an output held low.
+    pub fn new(chip: &gpiod::Chip, line: u32, frame_rate_hz: f32) -> Result<Self, GpioError> {
+        if !(frame_rate_hz > 0.0 && frame_rate_hz <= 300.0) {
+            return Err(GpioError::BadRate);
+        }
+        let opts = gpiod::Options::output([line])
+            .values([false])
+            .consumer("democap-trigger");
+        let lines = chip.request_lines(opts).map_err(|e| GpioError::Line {
+            line,
+            message: e.to_string(),
+        })?;
+        let clock = MonotonicClock;
+        Ok(Self {
+            line: lines,
+            line_id: line,
+            frame_rate_hz,
+            // First pulse one period from now.
+            start_nanos: clock.now_nanos() + (1e9 / frame_rate_hz as f64) as u64,
+            next_index: 0,
+            clock,
+        })
+    }
+
+    fn deadline(&self, index: u64) -> u64 {
+        self.start_nanos + (index as f64 * 1e9 / self.frame_rate_hz as f64).round() as u64
+    }
+
+    fn set(&self, high: bool) -> Result<(), GpioError> {
+        self.line.set_values([high]).map_err(|e| GpioError::Write {
+            message: e.to_string(),
+        })
+    }
+}
+
+impl Trigger for GpioTrigger {
+    type Error = GpioError;
+
+    fn frame_rate_hz(&self) -> f32 {
+        self.frame_rate_hz
+    }
+
+    /// Sleeps to the next deadline, raises the line, records the time, and lowers it
+    /// ~100 us later. A deadline already missed (the box fell behind) is skipped, not
+    /// pulsed late, so the cameras keep the nominal rate.
+    fn fire(&mut self) -> Result<TriggerPulse, GpioError> {
+        let now = self.clock.now_nanos();
+        while self.deadline(self.next_index) + PULSE_WIDTH_NANOS < now {
+            self.next_index += 1;
+        }
+        let deadline = self.deadline(self.next_index);
+        // EINTR only shortens the sleep; the pulse then goes out a little early, which the
+        // recorded timestamp shows.
+        let _ = clock_nanosleep_absolute(ClockId::Monotonic, &timespec(deadline));
+        self.set(true)?;
+        let time_nanos = self.clock.now_nanos();
+        let _ = clock_nanosleep_absolute(
+            ClockId::Monotonic,
+            &timespec(time_nanos + PULSE_WIDTH_NANOS),
+        );
+        self.set(false)?;
+        let pulse = TriggerPulse {
+            index: self.next_index,
+            time_nanos,
+        };
+        self.next_index += 1;
+        Ok(pulse)
+    }
+}
