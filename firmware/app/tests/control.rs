@@ -60,7 +60,7 @@ fn status_recording_errors_and_discovery() {
     let dir = record_dir.clone();
     let runner = std::thread::spawn(move || {
         democap::run::run(&RunArgs {
-            frames: Some(150),
+            frames: Some(400),
             udp: "off".into(),
             http: format!("127.0.0.1:{http_port}"),
             discovery: format!("127.0.0.1:{disc_port}"),
@@ -70,7 +70,22 @@ fn status_recording_errors_and_discovery() {
         })
     });
     wait_for(http_port);
-    std::thread::sleep(Duration::from_millis(800));
+    // Poll rather than sleep: the loop's speed depends on the machine (and on emulation).
+    let poll = |done: &dyn Fn(&serde_json::Value) -> bool| {
+        let t = Instant::now();
+        loop {
+            let (_, s) = http(http_port, "GET", "/status");
+            if done(&s) {
+                return s;
+            }
+            assert!(
+                t.elapsed() < Duration::from_secs(60),
+                "status never got there: {s}"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    poll(&|s| s["frames"].as_u64().unwrap_or(0) > 0);
     let (code, status) = http(http_port, "GET", "/status");
     assert_eq!(code, 200);
     assert!(status["frames"].as_u64().unwrap() > 0, "{status}");
@@ -88,8 +103,7 @@ fn status_recording_errors_and_discovery() {
     assert!(err["error"].is_string());
     let (code, _) = http(http_port, "POST", "/recording/start");
     assert_eq!(code, 202);
-    std::thread::sleep(Duration::from_millis(1000));
-    let (_, status) = http(http_port, "GET", "/status");
+    let status = poll(&|s| s["recorded_frames"].as_u64().unwrap_or(0) > 12);
     assert!(status["recording"].is_string(), "{status}");
     let (code, _) = http(http_port, "POST", "/recording/stop");
     assert_eq!(code, 202);

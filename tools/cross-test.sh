@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Cross-builds the workspace for aarch64 (the box's CPU) and runs its tests under
+# qemu-aarch64 user-mode emulation. Installs what it needs (Debian's gcc-aarch64-linux-gnu
+# and qemu-user, rustup's aarch64 target). Tests that start the democap binary as a process
+# need binfmt_misc to run an aarch64 executable; where the kernel has none they are skipped
+# by this script (listed below), and the in-process tests still cover the same code.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if ! command -v aarch64-linux-gnu-gcc >/dev/null || ! command -v qemu-aarch64 >/dev/null; then
+    apt-get update -q >/dev/null
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q gcc-aarch64-linux-gnu qemu-user >/dev/null
+fi
+rustup target list --installed | grep -qx aarch64-unknown-linux-gnu \
+    || rustup target add aarch64-unknown-linux-gnu
+tools/setup.sh
+
+export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
+export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu"
+skip=()
+if [ ! -e /proc/sys/fs/binfmt_misc/qemu-aarch64 ]; then
+    # These spawn target/aarch64-.../democap as a child process.
+    skip=(--skip run_on_the_simulated_rig --skip a_bad_rig_file --skip calibrate_then_run
+          --skip devices_with_none_present)
+fi
+echo "== aarch64: build and test under qemu-aarch64"
+cargo test --locked --workspace --target aarch64-unknown-linux-gnu -- "${skip[@]}"
