@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use democap_sim::placement::PLACEMENT;
 use democap_tools::placement_fit::{fit_sfu, table_source};
 
 #[test]
@@ -10,11 +11,25 @@ fn committed_placement_is_the_fit_of_the_sfu_take() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let fits = fit_sfu(&root.join("../shared/data")).unwrap();
     assert_eq!(fits.len(), 53);
-    let committed = std::fs::read_to_string(root.join("board/sim/src/placement_table.rs")).unwrap();
-    assert!(
-        committed == table_source(&fits),
-        "board/sim/src/placement_table.rs is stale: run `cargo run -p democap-tools --bin democap-fit-placement`"
-    );
+    // The committed table (compiled into the simulator) is this fit, to the 6 decimals it is
+    // written with (libm's sin/cos differ in the last bit between x86 and aarch64, so the
+    // generated text itself can differ there).
+    let stale = "board/sim/src/placement_table.rs is stale: run \
+                 `cargo run -p democap-tools --bin democap-fit-placement`";
+    for (f, committed) in fits.iter().zip(PLACEMENT.iter()) {
+        let p = f.fit.placement;
+        assert_eq!(
+            p.parent, committed.parent,
+            "{}: parent changed; {stale}",
+            f.label
+        );
+        for k in 0..3 {
+            let d = (p.offset_per_bone_length[k] - committed.offset_per_bone_length[k]).abs();
+            let n = (p.normal_local[k] - committed.normal_local[k]).abs();
+            assert!(d < 2e-5 && n < 2e-5, "{}: {stale}", f.label);
+        }
+    }
+    assert!(table_source(&fits).contains("pub const PLACEMENT"));
     // Rigid markers fit to a few mm; the worst (the head, whose yaw the position-only frames
     // do not see) stays under 2 cm.
     let mut medians: Vec<f32> = fits.iter().map(|f| f.fit.median_residual_mm).collect();
