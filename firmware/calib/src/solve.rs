@@ -493,8 +493,7 @@ pub fn solve_poses(c: &Collector) -> Result<PoseSolve, CalibError> {
         for p in points.iter_mut().flatten().flatten() {
             *p *= s;
         }
-        for (q, t) in poses.iter_mut().flatten() {
-            let _ = q;
+        for (_, t) in poses.iter_mut().flatten() {
             *t *= s;
         }
         // Refine every camera but the reference on its reprojections.
