@@ -43,6 +43,8 @@ pub struct Status {
     pub send_errors: u64,
     pub recorder_drops: u64,
     pub cameras: Vec<CameraStatus>,
+    /// Per camera: sync state, clock drift, last grouping error, resyncs (frame grouping by
+    /// each camera's own clock, `democap_core::sync`).
     pub sync: String,
     pub calibration: String,
     /// Per camera from the calibration file: grade and reprojection error.

@@ -18,6 +18,7 @@ use democap_core::body::{JOINT_COUNT, MARKER_COUNT};
 use democap_core::osc::{self, MAX_OSC_BYTES};
 use democap_core::pipeline::{CameraOutcome, CloudPipeline, FrameSetStats, PipelineConfig};
 use democap_core::ports::{Clock, ErrorKind, Trigger};
+use democap_core::sync::{Assignment, FrameGrouper};
 use democap_core::wire::{
     CameraHealth, FLAG_INCOMPLETE, FLAG_SIMULATED, FLAG_SIMULATED_TRUTH, JointSample, MarkerSample,
     PoseFrame,
@@ -302,6 +303,8 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         eprintln!("democap: using calibration {calibration_summary}");
     }
     let mut bump = BumpMonitor::new(models.clone());
+    let mut grouper = FrameGrouper::new(frame_rate_hz);
+    let mut sync_misses = vec![0u64; models.len()];
     let mut bump_said: Vec<String> = Vec::new();
     let names: Vec<String> = rig.cameras.iter().map(|c| c.name().to_string()).collect();
     let mut pipe = Box::new(CloudPipeline::new(PipelineConfig::default(), rig.volume));
@@ -360,13 +363,23 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
             }
         }
         let trigger_nanos = clock.now_nanos();
-        rig.trigger
+        let pulse = rig
+            .trigger
             .fire()
             .map_err(|e| AppError::Internal(format!("trigger: {e}")))?;
+        grouper.pulse(pulse);
         let t0 = Instant::now();
-        for cam in rig.cameras.iter_mut() {
+        for (slot, cam) in rig.cameras.iter_mut().enumerate() {
             if let Err(e) = cam.render_latest() {
                 eprintln!("democap: camera {}: {e}", cam.model().id());
+                continue;
+            }
+            // Which pulse the camera's own clock says this frame belongs to.
+            if let Ok(f) = cam.frame() {
+                let assigned = grouper.assign(slot, &f.meta);
+                if !matches!(assigned, Assignment::Pulse { index, .. } if index == pulse.index) {
+                    sync_misses[slot] += 1;
+                }
             }
         }
         let frames_nanos = clock.now_nanos();
@@ -485,7 +498,21 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
                             failures: camera_failures[slot],
                         })
                         .collect(),
-                    sync: "simulated trigger (exact)".into(),
+                    sync: (0..models.len())
+                        .filter_map(|slot| {
+                            let h = grouper.health(slot)?;
+                            Some(format!(
+                                "camera {}: {:?}, drift {:+.1} ppm, last error {:.0} us, {} resyncs, {} frames off their pulse",
+                                models[slot].id(),
+                                h.state,
+                                h.drift_ppm,
+                                h.last_error_nanos as f64 / 1000.0,
+                                h.resyncs,
+                                sync_misses[slot]
+                            ))
+                        })
+                        .collect::<Vec<_>>()
+                        .join("; "),
                     calibration: calibration_summary.clone(),
                     calibration_grades: calibration_grades.clone(),
                     bumps: bump_said.clone(),

@@ -92,6 +92,11 @@ fn status_recording_errors_and_discovery() {
     assert_eq!(status["cameras"].as_array().unwrap().len(), 4);
     assert_eq!(status["cameras"][0]["state"], "ok");
     assert!(status["latency_ms_p50"].as_f64().unwrap() > 0.0);
+    let sync = status["sync"].as_str().unwrap();
+    assert!(
+        sync.contains("camera 0: ") && sync.contains("ppm"),
+        "{sync}"
+    );
     let (code, config) = http(http_port, "GET", "/config");
     assert_eq!(code, 200);
     assert_eq!(config["frame_rate_hz"], 30.0);
