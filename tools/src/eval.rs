@@ -164,10 +164,10 @@ pub struct DatasetTruth {
     pub clouds: Vec<Vec<Vec3>>,
 }
 
-fn read_npy(dir: &Path, name: &str) -> Result<(Vec<usize>, Vec<f32>), String> {
+fn read_npy<T: npy::Element>(dir: &Path, name: &str) -> Result<(Vec<usize>, Vec<T>), String> {
     let path = dir.join(name);
     let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    npy::decode_f32(&bytes).map_err(|e| format!("{}: {e}", path.display()))
+    npy::decode(&bytes).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 fn rows<const N: usize>(data: &[f32], what: &str) -> Result<Vec<[Vec3; N]>, String> {
@@ -209,9 +209,7 @@ impl DatasetTruth {
                 dir.display()
             ));
         }
-        let clip_bytes = std::fs::read(dir.join("sample_clip.npy"))
-            .map_err(|e| format!("{}: {e}", dir.join("sample_clip.npy").display()))?;
-        let clip_of = decode_i32(&clip_bytes).map_err(|e| format!("sample_clip.npy: {e}"))?;
+        let (_, clip_of) = read_npy::<i32>(dir, "sample_clip.npy")?;
         let clips = index["clips"].as_array().cloned().unwrap_or_default();
         let action = clip_of
             .iter()
@@ -229,9 +227,7 @@ impl DatasetTruth {
                 dir.display()
             ));
         }
-        let off_bytes = std::fs::read(dir.join("cloud_offsets.npy"))
-            .map_err(|e| format!("{}: {e}", dir.join("cloud_offsets.npy").display()))?;
-        let offsets = decode_i64(&off_bytes).map_err(|e| format!("cloud_offsets.npy: {e}"))?;
+        let (_, offsets) = read_npy::<i64>(dir, "cloud_offsets.npy")?;
         let (_, pts) = read_npy(dir, "cloud_points_mm.npy")?;
         if offsets.len() != n + 1 || offsets.last().copied().unwrap_or(0) as usize * 3 != pts.len()
         {
@@ -266,46 +262,6 @@ impl DatasetTruth {
     pub fn is_empty(&self) -> bool {
         self.markers.is_empty()
     }
-}
-
-fn decode_typed(bytes: &[u8], descr: &str, size: usize) -> Result<Vec<[u8; 8]>, String> {
-    if bytes.len() < 10 || &bytes[..8] != b"\x93NUMPY\x01\x00" {
-        return Err("not a version 1.0 .npy file".into());
-    }
-    let hl = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
-    let header = std::str::from_utf8(bytes.get(10..10 + hl).ok_or("truncated header")?)
-        .map_err(|e| e.to_string())?;
-    if !header.contains(&format!("'descr': '{descr}'")) {
-        return Err(format!("expected dtype {descr}, header {header}"));
-    }
-    let body = &bytes[10 + hl..];
-    if body.len() % size != 0 {
-        return Err("body length is not a whole number of elements".into());
-    }
-    Ok(body
-        .chunks_exact(size)
-        .map(|c| {
-            let mut a = [0u8; 8];
-            a[..size].copy_from_slice(c);
-            a
-        })
-        .collect())
-}
-
-/// int32 data of a `.npy` file.
-pub fn decode_i32(bytes: &[u8]) -> Result<Vec<i32>, String> {
-    Ok(decode_typed(bytes, "<i4", 4)?
-        .iter()
-        .map(|a| i32::from_le_bytes([a[0], a[1], a[2], a[3]]))
-        .collect())
-}
-
-/// int64 data of a `.npy` file.
-pub fn decode_i64(bytes: &[u8]) -> Result<Vec<i64>, String> {
-    Ok(decode_typed(bytes, "<i8", 8)?
-        .iter()
-        .map(|a| i64::from_le_bytes(*a))
-        .collect())
 }
 
 /// Predictions for a split: predicted markers and/or joints per sample (files

@@ -1,38 +1,60 @@
 //! Writing and reading NumPy `.npy` files (format 1.0, little-endian float32, C order), so
 //! Python reads our fixtures with `numpy.load` and nothing else.
 
-/// An element type the writer knows.
+/// An element type the writer and reader know.
 pub trait Element: Copy {
     /// NumPy's dtype string.
     const DESCR: &'static str;
+    /// Bytes per element.
+    const SIZE: usize;
     fn write_le(self, out: &mut Vec<u8>);
+    /// From exactly `SIZE` little-endian bytes.
+    fn read_le(bytes: &[u8]) -> Self;
 }
 
 impl Element for f32 {
     const DESCR: &'static str = "<f4";
+    const SIZE: usize = 4;
     fn write_le(self, out: &mut Vec<u8>) {
         out.extend_from_slice(&self.to_le_bytes());
+    }
+    fn read_le(bytes: &[u8]) -> Self {
+        f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]])
     }
 }
 
 impl Element for i32 {
     const DESCR: &'static str = "<i4";
+    const SIZE: usize = 4;
     fn write_le(self, out: &mut Vec<u8>) {
         out.extend_from_slice(&self.to_le_bytes());
+    }
+    fn read_le(bytes: &[u8]) -> Self {
+        i32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]])
     }
 }
 
 impl Element for i64 {
     const DESCR: &'static str = "<i8";
+    const SIZE: usize = 8;
     fn write_le(self, out: &mut Vec<u8>) {
         out.extend_from_slice(&self.to_le_bytes());
+    }
+    fn read_le(bytes: &[u8]) -> Self {
+        i64::from_le_bytes([
+            bytes[0], bytes[1], bytes[2], bytes[3], bytes[4], bytes[5], bytes[6], bytes[7],
+        ])
     }
 }
 
 impl Element for u8 {
     const DESCR: &'static str = "|u1";
+    const SIZE: usize = 1;
     fn write_le(self, out: &mut Vec<u8>) {
         out.push(self);
+    }
+    fn read_le(bytes: &[u8]) -> Self {
+        bytes[0]
     }
 }
 
@@ -77,8 +99,9 @@ pub fn encode_f32(shape: &[usize], data: &[f32]) -> Result<Vec<u8>, String> {
     encode(shape, data)
 }
 
-/// Shape and data of a `.npy` file written by [`encode_f32`] (or NumPy, for `<f4` C-order).
-pub fn decode_f32(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), String> {
+/// Shape and data of a `.npy` file of element type `T`, C order (as [`encode`] and NumPy
+/// write them).
+pub fn decode<T: Element>(bytes: &[u8]) -> Result<(Vec<usize>, Vec<T>), String> {
     if bytes.len() < 10 || &bytes[..8] != b"\x93NUMPY\x01\x00" {
         return Err("not a version 1.0 .npy file".into());
     }
@@ -87,8 +110,13 @@ pub fn decode_f32(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), String> {
         .get(10..10 + header_len)
         .and_then(|h| std::str::from_utf8(h).ok())
         .ok_or("truncated .npy header")?;
-    if !header.contains("'descr': '<f4'") || !header.contains("'fortran_order': False") {
-        return Err(format!("unsupported .npy header {header}"));
+    if !header.contains(&format!("'descr': '{}'", T::DESCR))
+        || !header.contains("'fortran_order': False")
+    {
+        return Err(format!(
+            "unsupported .npy header {header} (expected dtype {}, C order)",
+            T::DESCR
+        ));
     }
     let shape_text = header
         .split("'shape': (")
@@ -106,18 +134,19 @@ pub fn decode_f32(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), String> {
         .collect::<Result<_, _>>()?;
     let body = &bytes[10 + header_len..];
     let count: usize = shape.iter().product();
-    if body.len() != 4 * count {
+    if body.len() != T::SIZE * count {
         return Err(format!(
             ".npy body has {} bytes, shape {shape:?} needs {}",
             body.len(),
-            4 * count
+            T::SIZE * count
         ));
     }
-    let data = body
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
-    Ok((shape, data))
+    Ok((shape, body.chunks_exact(T::SIZE).map(T::read_le).collect()))
+}
+
+/// [`decode`] for float32.
+pub fn decode_f32(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), String> {
+    decode(bytes)
 }
 
 #[cfg(test)]
@@ -137,6 +166,12 @@ mod tests {
             assert_eq!(s, shape);
             assert_eq!(d, data);
         }
+        let ints = encode(&[2, 2], &[1i64, -2, 3, i64::MAX]).unwrap();
+        assert_eq!(
+            decode::<i64>(&ints).unwrap(),
+            (vec![2, 2], vec![1, -2, 3, i64::MAX])
+        );
+        assert!(decode::<i32>(&ints).is_err(), "dtype must match");
         let one = encode_f32(&[3], &[1.0, 2.0, 3.0]).unwrap();
         let text = String::from_utf8_lossy(&one[10..]);
         assert!(text.contains("'shape': (3,)"), "{text}");
