@@ -208,11 +208,7 @@ impl SimCamera {
             .zip(self.background_kind.iter_mut())
             .enumerate()
         {
-            let ray = Vec3::new(
-                ((i % w) as f32 - k.ppx) / k.fx,
-                ((i / w) as f32 - k.ppy) / k.fy,
-                1.0,
-            );
+            let ray = k.deproject(Vec2::new((i % w) as f32, (i / w) as f32), 1.0);
             let dir_world = world_from_camera.transform_vector3(ray);
             *z = 0.0;
             *kind = KIND_NONE;
@@ -358,8 +354,7 @@ impl SimCamera {
             };
             for y in y0..=y1 {
                 for x in x0..=x1 {
-                    let ray = Vec3::new((x as f32 - k.ppx) / k.fx, (y as f32 - k.ppy) / k.fy, 1.0);
-                    let dir = ray.normalize();
+                    let dir = k.deproject(Vec2::new(x as f32, y as f32), 1.0).normalize();
                     if let Some(t) = ray_capsule(dir, c.a, c.b, c.radius_mm) {
                         let z = t * dir.z;
                         let i = y * w + x;

@@ -188,7 +188,7 @@ impl PointSim {
     /// Depth along the optical axis of the first surface (body or floor) behind a pixel.
     fn scene_depth_mm(&self, model: &CameraModel, px: Vec2) -> Option<f32> {
         let k = model.intrinsics();
-        let ray = Vec3::new((px.x - k.ppx) / k.fx, (px.y - k.ppy) / k.fy, 1.0);
+        let ray = k.deproject(px, 1.0);
         let dir = ray.normalize();
         let mut best: Option<f32> = None;
         for c in &self.capsules_camera {

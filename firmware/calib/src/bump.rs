@@ -52,13 +52,10 @@ fn pair_index(n: usize, a: usize, b: usize) -> usize {
 }
 
 fn ray(camera: &CameraModel, o: &Observation) -> (Vec3, Vec3) {
-    let k = camera.intrinsics();
-    let d = Vec3::new(
-        (o.centroid_px.x - k.ppx) / k.fx,
-        (o.centroid_px.y - k.ppy) / k.fy,
-        1.0,
-    )
-    .normalize();
+    let d = camera
+        .intrinsics()
+        .deproject(o.centroid_px, 1.0)
+        .normalize();
     (
         camera.position_world_mm(),
         camera.world_from_camera().transform_vector3(d),
