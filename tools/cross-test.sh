@@ -23,5 +23,10 @@ if [ ! -e /proc/sys/fs/binfmt_misc/qemu-aarch64 ]; then
     skip=(--skip run_on_the_simulated_rig --skip a_bad_rig_file --skip calibrate_then_run
           --skip devices_with_none_present)
 fi
+# The whole-loop allocation proof runs 10,000 frame sets with the model: minutes natively,
+# hours under emulation. It runs natively in tools/test.sh; here the model crate's tract
+# check (tract's aarch64 NEON kernels against onnxruntime's x86 outputs on the fixtures)
+# and the in-process loop tests cover the aarch64 side.
+skip+=(--skip ten_thousand_frame_sets_with_the_model)
 echo "== aarch64: build and test under qemu-aarch64"
 cargo test --locked --workspace --target aarch64-unknown-linux-gnu -- "${skip[@]}"

@@ -20,3 +20,9 @@ if ! .venv/bin/python -c 'import numpy, ezc3d, bvh' 2>/dev/null; then
     .venv/bin/python -m pip install --quiet --disable-pip-version-check \
         -r tools/python/requirements.txt
 fi
+# The training code and the onnxruntime side of the model checks (model/requirements.txt;
+# PyPI's torch brings its CUDA runtime wheels, about 5 GB, once).
+if ! .venv/bin/python -c 'import torch, onnx, onnxruntime, tqdm' 2>/dev/null; then
+    .venv/bin/python -m pip install --quiet --disable-pip-version-check \
+        -r model/requirements.txt
+fi

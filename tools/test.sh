@@ -15,5 +15,7 @@ echo "== Python: NumPy reference against the golden vectors, a dataset split rea
 cargo run --locked -q -p democap-tools --bin democap-dataset -- \
     --split val --limit-clips 2 --out target/test-datasets --force
 DEMOCAP_DATASET_DIR=target/test-datasets/val .venv/bin/python -m unittest discover -s tools/python -v
+echo "== Python: the training code (renderer and T_N against the golden vectors, losses, data checks, resume)"
+OMP_NUM_THREADS=2 .venv/bin/python -m unittest discover -s model/tests_py -v
 echo "== Rust tests"
 cargo test --workspace --locked

@@ -14,6 +14,7 @@
 pub mod d415;
 pub mod gpio;
 pub mod profile;
+pub mod realtime;
 pub mod usb;
 
 use democap_core::ports::Clock;

@@ -26,6 +26,8 @@ fn box_to_receiver_to_four_formats_and_back() {
             http: "off".into(),
             discovery: "off".into(),
             status_interval_secs: 10.0,
+            // The stream and export path with the simulator's truth (exact, flagged).
+            model: "off".into(),
             ..RunArgs::default()
         })
     });

@@ -171,7 +171,7 @@ fn read_npy<T: npy::Element>(dir: &Path, name: &str) -> Result<(Vec<usize>, Vec<
 }
 
 fn rows<const N: usize>(data: &[f32], what: &str) -> Result<Vec<[Vec3; N]>, String> {
-    if data.len() % (3 * N) != 0 {
+    if !data.len().is_multiple_of(3 * N) {
         return Err(format!("{what}: length is not a multiple of {N} x 3"));
     }
     Ok(data
@@ -386,13 +386,13 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
         ("markers", pred.markers.as_ref().map(Vec::len)),
         ("joints", pred.joints.as_ref().map(Vec::len)),
     ] {
-        if let Some(len) = len {
-            if len != n {
-                return Err(format!(
-                    "predicted {what} cover {len} samples, the {} split has {n}",
-                    truth.split
-                ));
-            }
+        if let Some(len) = len
+            && len != n
+        {
+            return Err(format!(
+                "predicted {what} cover {len} samples, the {} split has {n}",
+                truth.split
+            ));
         }
     }
     let mut joint_frames = Vec::new();

@@ -43,10 +43,10 @@ pub fn ray_capsule(dir: Vec3, a: Vec3, b: Vec3, radius: f32) -> Option<f32> {
         }
     }
     for c in [a, b] {
-        if let Some(t) = ray_sphere(dir, c, radius) {
-            if best.is_none_or(|b| t < b) {
-                best = Some(t);
-            }
+        if let Some(t) = ray_sphere(dir, c, radius)
+            && best.is_none_or(|b| t < b)
+        {
+            best = Some(t);
         }
     }
     best

@@ -229,11 +229,10 @@ pub const PREFER_EARLIER_MM: f32 = 1.0;
 pub fn fit_best(joints: &[[Vec3; JOINT_COUNT]], marker: &[Option<Vec3>]) -> Option<Fit> {
     let mut best: Option<Fit> = None;
     for p in PARENT_CANDIDATES {
-        if let Some(f) = fit_offset(joints, marker, p) {
-            if best.is_none_or(|b| f.median_residual_mm < b.median_residual_mm - PREFER_EARLIER_MM)
-            {
-                best = Some(f);
-            }
+        if let Some(f) = fit_offset(joints, marker, p)
+            && best.is_none_or(|b| f.median_residual_mm < b.median_residual_mm - PREFER_EARLIER_MM)
+        {
+            best = Some(f);
         }
     }
     best

@@ -93,7 +93,7 @@ pub fn calibrate(args: &CalibrateArgs) -> Result<(), AppError> {
         );
         collector.add_frame(&per_camera(&sim, &obs));
         frame += 1;
-        if frame % (rate as usize).max(1) == 0 {
+        if frame.is_multiple_of((rate as usize).max(1)) {
             let advice: Vec<String> = collector
                 .progress()
                 .into_iter()

@@ -53,6 +53,12 @@ pub struct Status {
     pub bumps: Vec<String>,
     pub recording: Option<String>,
     pub recorded_frames: u64,
+    /// Frame sets the model solved / could not solve (empty cloud or a failed run).
+    pub solved_frames: u64,
+    pub not_solved_frames: u64,
+    pub model_failures: u64,
+    /// Frame sets dropped between capture and solve because the solver was behind.
+    pub dropped_frame_sets: u64,
 }
 
 /// State shared by the loop and the endpoints.
@@ -160,10 +166,10 @@ pub fn start_discovery(
         .spawn(move || {
             let mut buf = [0u8; 64];
             while !shared.stop.load(Ordering::Relaxed) {
-                if let Ok((n, peer)) = socket.recv_from(&mut buf) {
-                    if &buf[..n] == DISCOVERY_REQUEST {
-                        let _ = socket.send_to(reply.as_bytes(), peer);
-                    }
+                if let Ok((n, peer)) = socket.recv_from(&mut buf)
+                    && &buf[..n] == DISCOVERY_REQUEST
+                {
+                    let _ = socket.send_to(reply.as_bytes(), peer);
                 }
             }
         })

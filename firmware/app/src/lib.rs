@@ -8,13 +8,25 @@
 use std::path::PathBuf;
 
 pub mod calibrate;
+pub mod config;
 pub mod control;
 pub mod devices;
+pub mod hot;
 pub mod output;
 pub mod run;
 
-#[derive(clap::Args, Debug)]
+#[derive(clap::Args, Debug, Clone)]
 pub struct RunArgs {
+    /// Settings file (TOML: [rig], [model], [output], [scheduling]; see `democap::config`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The pose model (ONNX): `auto` finds the shipped int8 model, `off` streams the
+    /// simulator's truth instead.
+    #[arg(long, default_value = "auto")]
+    pub model: String,
+    /// Refuse a model file whose SHA-256 (hex) is not this one.
+    #[arg(long)]
+    pub model_sha256: Option<String>,
     /// Rig description (TOML) for the simulated rig; the built-in four-camera cross if not
     /// given.
     #[arg(long)]
@@ -61,6 +73,9 @@ pub struct RunArgs {
 impl Default for RunArgs {
     fn default() -> Self {
         Self {
+            config: None,
+            model: "auto".into(),
+            model_sha256: None,
             rig: None,
             frames: None,
             fast: false,

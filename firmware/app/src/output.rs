@@ -84,7 +84,7 @@ fn write_records(path: &Path, rx: Receiver<Record>) -> Result<u64, String> {
             .and_then(|_| w.write_all(&buf[..len as usize]))
             .map_err(|e| format!("{}: {e}", path.display()))?;
         n += 1;
-        if n % 30 == 0 {
+        if n.is_multiple_of(30) {
             w.flush().map_err(|e| format!("{}: {e}", path.display()))?;
         }
     }

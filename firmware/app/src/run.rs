@@ -1,10 +1,11 @@
-//! `democap run`: trigger -> cameras -> detection -> fusion -> T_N -> views, then a pose
-//! frame per frame set over UDP, a status line every interval, the control endpoint and
-//! discovery on their own threads.
+//! `democap run`: trigger -> cameras -> detection -> fusion -> T_N -> views on the capture
+//! thread, then the model -> labelled markers and joints -> encode -> UDP on the solve thread
+//! (see [`crate::hot`]), a status line every interval, the control endpoint and discovery on
+//! their own threads.
 //!
-//! Until the model runs on the box (the model and hot-loop issues), the markers and joints
-//! in the simulated rig's frames are the simulator's truth, flagged `FLAG_SIMULATED_TRUTH`,
-//! so clients, recorders and exporters can be built and tested end to end.
+//! With `--model off` the markers and joints in the simulated rig's frames are the
+//! simulator's truth, flagged `FLAG_SIMULATED_TRUTH`, so clients, recorders and exporters can
+//! be tested without the network.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -29,9 +30,14 @@ use democap_sim::placement::joint_orientations;
 use democap_sim::{NoiseConfig, ProceduralWalk, RigConfig, SimRig};
 use glam::Vec3;
 
+use crate::config::ModelChoice;
 use crate::control::{CameraStatus, Shared, Status, start_discovery, start_http};
+use crate::hot::{Handoff, Job, Role, Solver, set_role};
 use crate::output::{PoseSender, Recorder, encode_frame};
 use crate::{AppError, RunArgs};
+use democap_core::wire::FLAG_NOT_SOLVED;
+use democap_model::PoseModel;
+use std::sync::Mutex;
 
 /// Gate for counting a true marker as recovered in the status line, mm.
 const RECOVERY_GATE_MM: f32 = 100.0;
@@ -191,17 +197,305 @@ fn percentile_ms(window: &[u64], p: f64) -> f64 {
     v[((v.len() - 1) as f64 * p).round() as usize] as f64 / 1e6
 }
 
-pub fn run(args: &RunArgs) -> Result<(), AppError> {
-    if !(args.status_interval_secs.is_finite() && args.status_interval_secs > 0.0) {
-        return Err(AppError::Config(
-            "--status-interval-secs must be a positive number".into(),
-        ));
+/// Latency samples and output counters, written by whichever thread emits frames.
+struct EmitStats {
+    latencies: [u64; LATENCY_WINDOW],
+    len: usize,
+    next: usize,
+    max_nanos: u64,
+    emitted: u64,
+    solved: u64,
+    not_solved: u64,
+    model_failures: u64,
+    model_nanos: u64,
+    marker_error_mm_sum: f64,
+    joint_error_mm_sum: f64,
+    error_frames: u64,
+    /// Allocations inside one model call: fewest and most seen (with the counting allocator).
+    model_allocations_min: u64,
+    model_allocations_max: u64,
+    send_errors: u64,
+    recorder_drops: u64,
+    recording: bool,
+    recorded_frames: u64,
+}
+
+impl Default for EmitStats {
+    fn default() -> Self {
+        Self {
+            latencies: [0; LATENCY_WINDOW],
+            len: 0,
+            next: 0,
+            max_nanos: 0,
+            emitted: 0,
+            solved: 0,
+            not_solved: 0,
+            model_failures: 0,
+            model_nanos: 0,
+            marker_error_mm_sum: 0.0,
+            joint_error_mm_sum: 0.0,
+            error_frames: 0,
+            model_allocations_min: u64::MAX,
+            model_allocations_max: 0,
+            send_errors: 0,
+            recorder_drops: 0,
+            recording: false,
+            recorded_frames: 0,
+        }
     }
+}
+
+impl EmitStats {
+    fn latency(&mut self, nanos: u64) {
+        self.latencies[self.next] = nanos;
+        self.next = (self.next + 1) % LATENCY_WINDOW;
+        self.len = (self.len + 1).min(LATENCY_WINDOW);
+        self.max_nanos = self.max_nanos.max(nanos);
+    }
+}
+
+/// What a finished run did (for tests and the exit message).
+#[derive(Debug, Clone, Default)]
+pub struct RunReport {
+    pub frame_sets: u64,
+    pub emitted: u64,
+    pub solved: u64,
+    pub not_solved: u64,
+    pub model_failures: u64,
+    pub dropped_oldest: u64,
+    pub mean_model_ms: f64,
+    /// Mean error of the solved markers / joints against the simulator's truth, mm.
+    pub marker_error_mm: f64,
+    pub joint_error_mm: f64,
+    pub model_allocations_per_call: (u64, u64),
+    pub latency_ms_p50: f64,
+    pub latency_ms_p99: f64,
+    pub latency_ms_max: f64,
+}
+
+/// Frames out: UDP, OSC and the recorder, on the thread that finishes frames.
+struct Emitter {
+    sender: Option<PoseSender>,
+    osc: Option<(PoseSender, [u8; MAX_OSC_BYTES])>,
+    recorder: Option<Recorder>,
+    recorded_total: u64,
+    record_dir: std::path::PathBuf,
+    datagram: [u8; democap_core::wire::MAX_DATAGRAM_BYTES],
+    shared: Arc<Shared>,
+    stats: Arc<Mutex<EmitStats>>,
+}
+
+impl Emitter {
+    /// Recording on/off as the control endpoint asked (starting and stopping allocate; the
+    /// per-frame path does not).
+    fn follow_recording_request(&mut self) {
+        let want = self.shared.recording_requested.load(Ordering::Relaxed);
+        if want && self.recorder.is_none() {
+            set_role(Role::Other);
+            let unix = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            match Recorder::start(&self.record_dir, unix) {
+                Ok(r) => {
+                    eprintln!("democap: recording to {}", r.path.display());
+                    self.recorder = Some(r);
+                }
+                Err(e) => {
+                    eprintln!("democap: cannot record: {e}");
+                    self.shared
+                        .recording_requested
+                        .store(false, Ordering::Relaxed);
+                }
+            }
+            set_role(Role::Hot);
+        } else if !want && self.recorder.is_some() {
+            set_role(Role::Other);
+            self.stop_recording();
+            set_role(Role::Hot);
+        }
+    }
+
+    fn stop_recording(&mut self) {
+        if let Some(r) = self.recorder.take() {
+            let path = r.path.clone();
+            match r.stop() {
+                Ok(n) => {
+                    self.recorded_total += n;
+                    eprintln!("democap: recorded {n} frames to {}", path.display());
+                }
+                Err(e) => eprintln!("democap: recording failed: {e}"),
+            }
+        }
+    }
+
+    /// Stamps `sent`, encodes, sends, records; returns the latency trigger -> sent.
+    fn emit(&mut self, flags: u16, frame: &mut PoseFrame, clock: &MonotonicClock) -> u64 {
+        let sent_nanos = clock.now_nanos();
+        let latency = sent_nanos.saturating_sub(frame.stamps.trigger_nanos);
+        frame.stamps.sent_offset_nanos = latency.min(u32::MAX as u64) as u32;
+        match encode_frame(flags, frame, &mut self.datagram) {
+            Ok(bytes) => {
+                if let Some(s) = self.sender.as_mut() {
+                    s.send(bytes);
+                }
+                if let Some(r) = self.recorder.as_mut() {
+                    r.record(bytes);
+                }
+            }
+            Err(e) => eprintln!("democap: frame {}: {e}", frame.sequence),
+        }
+        if let Some((out, buf)) = self.osc.as_mut() {
+            let unix_nanos = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos() as u64)
+                .ok();
+            if let Ok(bytes) = osc::encode_joints(frame, osc::ntp_time_tag(unix_nanos), buf) {
+                out.send(bytes);
+            }
+        }
+        if let Ok(mut st) = self.stats.lock() {
+            st.latency(latency);
+            st.emitted += 1;
+            st.send_errors = self.sender.as_ref().map_or(0, |s| s.errors);
+            st.recorder_drops = self.recorder.as_ref().map_or(0, |r| r.drops);
+            st.recording = self.recorder.is_some();
+            st.recorded_frames =
+                self.recorded_total + self.recorder.as_ref().map_or(0, |r| r.queued);
+        }
+        latency
+    }
+}
+
+/// Frame sets a hot thread runs before its allocations are counted.
+pub const WARM_UP_FRAMES: u64 = 100;
+/// Boxes in the capture -> solve hand-off: one being filled, one being solved, one waiting.
+const HANDOFF_CAPACITY: usize = 3;
+
+/// The solve thread: model -> frame -> out, until the hand-off closes.
+fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitter) -> Emitter {
+    let clock = MonotonicClock;
+    let mut solved_here = 0u64;
+    loop {
+        let Some(mut job) = handoff.take(Duration::from_millis(100)) else {
+            if handoff.is_closed() {
+                break;
+            }
+            continue;
+        };
+        emitter.follow_recording_request();
+        let mut flags = job.flags;
+        let before = crate::hot::MODEL_ALLOCATIONS.load(Ordering::Relaxed);
+        let t = Instant::now();
+        let result = if job.normalization.is_some() {
+            Some(solver.solve(&mut job))
+        } else {
+            None
+        };
+        let model_nanos = t.elapsed().as_nanos() as u64;
+        let during = crate::hot::MODEL_ALLOCATIONS.load(Ordering::Relaxed) - before;
+        let solved = matches!(result, Some(Ok(())));
+        if !solved {
+            flags |= FLAG_NOT_SOLVED;
+            job.frame.markers.clear();
+            job.frame.joints.clear();
+        }
+        if let Some(Err(e)) = &result {
+            // One line per failure kind would need state; the count is in the status.
+            if let Ok(st) = emitter.stats.lock()
+                && st.model_failures == 0
+            {
+                eprintln!("democap: model failed on frame {}: {e}", job.sequence);
+            }
+        }
+        let errors = if solved {
+            solver.truth_errors_mm(&job)
+        } else {
+            (f32::NAN, f32::NAN)
+        };
+        job.frame.stamps.solved_offset_nanos = (clock
+            .now_nanos()
+            .saturating_sub(job.frame.stamps.trigger_nanos))
+        .min(u32::MAX as u64) as u32;
+        emitter.emit(flags, &mut job.frame, &clock);
+        if let Ok(mut st) = emitter.stats.lock() {
+            if solved {
+                st.solved += 1;
+                st.model_nanos += model_nanos;
+                if errors.0.is_finite() && errors.1.is_finite() {
+                    st.marker_error_mm_sum += errors.0 as f64;
+                    st.joint_error_mm_sum += errors.1 as f64;
+                    st.error_frames += 1;
+                }
+                if solved_here >= WARM_UP_FRAMES {
+                    st.model_allocations_min = st.model_allocations_min.min(during);
+                    st.model_allocations_max = st.model_allocations_max.max(during);
+                }
+            } else {
+                st.not_solved += 1;
+                if matches!(result, Some(Err(_))) {
+                    st.model_failures += 1;
+                }
+            }
+        }
+        handoff.release(job);
+        solved_here += 1;
+        if solved_here == WARM_UP_FRAMES {
+            set_role(Role::Hot);
+        }
+    }
+    set_role(Role::Other);
+    emitter
+}
+
+fn load_model(choice: &ModelChoice) -> Result<Option<Solver>, AppError> {
+    match choice {
+        ModelChoice::Off => Ok(None),
+        ModelChoice::File { path, sha256 } => {
+            let model = PoseModel::load(path, sha256.as_deref(), Some(democap_model::KEYPOINTS))
+                .map_err(|e| match e {
+                    democap_model::ModelError::Read { .. } => AppError::Input(e.to_string()),
+                    _ => AppError::Config(e.to_string()),
+                })?;
+            eprintln!(
+                "democap: model {} (sha256 {})",
+                path.display(),
+                &model.sha256()[..16]
+            );
+            Ok(Some(Solver::new(model)))
+        }
+    }
+}
+
+fn apply_scheduling(s: &crate::config::Scheduling, thread: &str) {
+    if s.lock_memory
+        && let Err(e) = democap_board::realtime::lock_memory()
+    {
+        eprintln!("democap: warning: cannot lock memory ({e}); running unlocked");
+    }
+    if s.realtime {
+        match democap_board::realtime::set_fifo(s.priority) {
+            Ok(()) => eprintln!("democap: {thread}: SCHED_FIFO priority {}", s.priority),
+            Err(e) => eprintln!(
+                "democap: warning: {thread}: no real-time scheduling ({e}); normal scheduling (grant CAP_SYS_NICE or LimitRTPRIO)"
+            ),
+        }
+    }
+}
+
+pub fn run(cli: &RunArgs) -> Result<(), AppError> {
+    run_with_report(cli).map(|_| ())
+}
+
+/// Runs the box and returns what it did.
+pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
+    let settings = crate::config::settings(cli)?;
+    let args = &settings.args;
     let udp = parse_addr("--udp", &args.udp)?;
     let http = parse_addr("--http", &args.http)?;
     let discovery = parse_addr("--discovery", &args.discovery)?;
     let osc = parse_addr("--osc", &args.osc)?;
     let cfg = load_rig(args)?;
+    let mut solver = load_model(&settings.model)?;
     eprintln!(
         "democap: no D415 support in this build yet (the devices issue adds it); running the \
          simulated rig: {} cameras at {} Hz, seed {}",
@@ -215,15 +509,24 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         signal_hook::flag::register(signal, stop.clone())
             .map_err(|e| AppError::Internal(format!("cannot install signal handler: {e}")))?;
     }
+    let model_json = match &settings.model {
+        ModelChoice::Off => serde_json::json!("off (simulator truth)"),
+        ModelChoice::File { path, .. } => serde_json::json!({
+            "path": path.display().to_string(),
+            "sha256": solver.as_ref().map(|s| s.model.sha256().to_string()),
+        }),
+    };
     let config_json = serde_json::json!({
         "source": "simulated rig",
         "frame_rate_hz": cfg.frame_rate_hz,
         "seed": cfg.seed,
         "cameras": cfg.cameras.iter().map(|c| serde_json::json!({"id": c.id, "name": c.name, "position_mm": c.position_mm})).collect::<Vec<_>>(),
+        "model": model_json,
         "udp": args.udp,
         "http": args.http,
         "discovery": args.discovery,
         "record_dir": args.record_dir,
+        "scheduling": {"realtime": settings.scheduling.realtime, "priority": settings.scheduling.priority, "lock_memory": settings.scheduling.lock_memory},
     });
     if let Ok(mut c) = shared.config_json.lock() {
         *c = config_json.to_string();
@@ -246,14 +549,14 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         let bound = start_discovery(addr, reply, shared.clone()).map_err(AppError::Config)?;
         eprintln!("democap: answering discovery on {bound}");
     }
-    let mut sender = match udp {
+    let sender = match udp {
         Some(dest) => {
             eprintln!("democap: streaming pose frames to {dest}");
             Some(PoseSender::new(dest, args.multicast_ttl).map_err(AppError::Config)?)
         }
         None => None,
     };
-    let mut osc_out = match osc {
+    let osc_out = match osc {
         Some(dest) => {
             eprintln!("democap: sending OSC joints to {dest}");
             Some((
@@ -263,6 +566,17 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         }
         None => None,
     };
+    let emit_stats = Arc::new(Mutex::new(EmitStats::default()));
+    let mut emitter = Some(Emitter {
+        sender,
+        osc: osc_out,
+        recorder: None,
+        recorded_total: 0,
+        record_dir: args.record_dir.clone(),
+        datagram: [0u8; democap_core::wire::MAX_DATAGRAM_BYTES],
+        shared: shared.clone(),
+        stats: emit_stats.clone(),
+    });
     let seed = cfg.seed;
     let frame_rate_hz = cfg.frame_rate_hz;
     let mut rig = SimRig::new(cfg, Arc::new(ProceduralWalk::new(seed)))
@@ -302,6 +616,35 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         calibration_summary = format!("{} (made {})", path.display(), file.date);
         eprintln!("democap: using calibration {calibration_summary}");
     }
+    apply_scheduling(&settings.scheduling, "democap-capture");
+    // The solve thread, when there is a model.
+    let handoff = Arc::new(Handoff::new(HANDOFF_CAPACITY, Job::boxed));
+    let solve_thread = match solver.take() {
+        Some(solver) => {
+            let h = handoff.clone();
+            let Some(e) = emitter.take() else {
+                return Err(AppError::Internal("emitter missing".into()));
+            };
+            let sched = settings.scheduling;
+            Some(
+                std::thread::Builder::new()
+                    .name("democap-solve".into())
+                    .spawn(move || {
+                        apply_scheduling(&sched, "democap-solve");
+                        solve_loop(solver, h, e)
+                    })
+                    .map_err(|e| {
+                        AppError::Internal(format!("cannot start the solve thread: {e}"))
+                    })?,
+            )
+        }
+        None => None,
+    };
+    let source = if solve_thread.is_some() {
+        "simulated rig, poses from the model"
+    } else {
+        "simulated rig (pose = simulator truth)"
+    };
     let mut bump = BumpMonitor::new(models.clone());
     let mut grouper = FrameGrouper::new(frame_rate_hz);
     let mut sync_misses = vec![0u64; models.len()];
@@ -316,17 +659,14 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
     let mut next_status = wall + interval;
     let mut last_status = wall;
     let mut acc = Interval {
-        errors_mm: Vec::with_capacity(MARKER_COUNT * 1024),
+        errors_mm: Vec::with_capacity(MARKER_COUNT * 4096),
         ..Interval::default()
     };
-    let mut latencies = Vec::with_capacity(LATENCY_WINDOW);
-    let mut latency_next = 0usize;
     let mut camera_failures = vec![0u64; models.len()];
     let mut frame = PoseFrame::new(0);
-    let mut datagram = [0u8; democap_core::wire::MAX_DATAGRAM_BYTES];
-    let mut recorder: Option<Recorder> = None;
-    let mut recorded_total = 0u64;
     let mut total = 0u64;
+    let mut last_emitted = 0u64;
+    let mut last_dropped = 0u64;
     while !stop.load(Ordering::Relaxed) && args.frames.is_none_or(|n| total < n) {
         if !args.fast {
             let deadline = wall + period.mul_f64(total as f64);
@@ -334,33 +674,8 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
                 std::thread::sleep(wait);
             }
         }
-        // Recording on/off as the control endpoint asked.
-        let want = shared.recording_requested.load(Ordering::Relaxed);
-        if want && recorder.is_none() {
-            let unix = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs());
-            match Recorder::start(&args.record_dir, unix) {
-                Ok(r) => {
-                    eprintln!("democap: recording to {}", r.path.display());
-                    recorder = Some(r);
-                }
-                Err(e) => {
-                    eprintln!("democap: cannot record: {e}");
-                    shared.recording_requested.store(false, Ordering::Relaxed);
-                }
-            }
-        } else if !want {
-            if let Some(r) = recorder.take() {
-                let path = r.path.clone();
-                match r.stop() {
-                    Ok(n) => {
-                        recorded_total += n;
-                        eprintln!("democap: recorded {n} frames to {}", path.display());
-                    }
-                    Err(e) => eprintln!("democap: recording failed: {e}"),
-                }
-            }
+        if let Some(e) = emitter.as_mut() {
+            e.follow_recording_request();
         }
         let trigger_nanos = clock.now_nanos();
         let pulse = rig
@@ -387,16 +702,10 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         let stats = pipe.capture_and_process(&mut rig.cameras, &models);
         let solved_nanos = clock.now_nanos();
         bump.add(pipe.observations().as_slice());
-        let said = bump.messages();
-        if said != bump_said {
-            for m in said.iter().filter(|m| !bump_said.contains(m)) {
-                eprintln!("democap: {m}");
-            }
-            bump_said = said;
-        }
         let t2 = Instant::now();
+        // Cameras, stamps and (without a model) the simulator's truth.
         truth_frame(&rig, &stats, total as u32, &mut frame);
-        let mut flags = FLAG_SIMULATED | FLAG_SIMULATED_TRUTH;
+        let mut flags = FLAG_SIMULATED;
         if stats
             .cameras
             .iter()
@@ -408,34 +717,27 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         frame.stamps.trigger_nanos = trigger_nanos;
         frame.stamps.last_frame_offset_nanos = (frames_nanos - trigger_nanos) as u32;
         frame.stamps.solved_offset_nanos = (solved_nanos - trigger_nanos) as u32;
-        let sent_nanos = clock.now_nanos();
-        frame.stamps.sent_offset_nanos = (sent_nanos - trigger_nanos) as u32;
-        match encode_frame(flags, &frame, &mut datagram) {
-            Ok(bytes) => {
-                if let Some(s) = sender.as_mut() {
-                    s.send(bytes);
-                }
-                if let Some(r) = recorder.as_mut() {
-                    r.record(bytes);
-                }
+        if let Some(e) = emitter.as_mut() {
+            e.emit(flags | FLAG_SIMULATED_TRUTH, &mut frame, &clock);
+        } else if let Some(mut job) = handoff.acquire() {
+            job.sequence = total as u32;
+            job.flags = flags;
+            job.stats = stats;
+            job.normalization = pipe.normalization().copied();
+            job.views.copy_from_slice(pipe.views().as_slice());
+            job.cloud.clear();
+            for p in pipe.cloud().points() {
+                let _ = job.cloud.push(*p);
             }
-            Err(e) => eprintln!("democap: frame {total}: {e}"),
-        }
-        if let Some((out, buf)) = osc_out.as_mut() {
-            let unix_nanos = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_nanos() as u64)
-                .ok();
-            if let Ok(bytes) = osc::encode_joints(&frame, osc::ntp_time_tag(unix_nanos), buf) {
-                out.send(bytes);
+            job.truth_markers_mm = rig.cameras[0].truth().markers_world_mm;
+            for (dst, j) in job.truth_joints_mm.iter_mut().zip(frame.joints.iter()) {
+                *dst = Vec3::from_array(j.position_mm);
             }
-        }
-        let latency = sent_nanos - trigger_nanos;
-        if latencies.len() < LATENCY_WINDOW {
-            latencies.push(latency);
-        } else {
-            latencies[latency_next] = latency;
-            latency_next = (latency_next + 1) % LATENCY_WINDOW;
+            job.has_truth = true;
+            job.frame.clone_from(&frame);
+            job.frame.markers.clear();
+            job.frame.joints.clear();
+            handoff.publish(job);
         }
         let m = match_cloud(
             &rig.cameras[0].truth().markers_world_mm,
@@ -448,7 +750,9 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         acc.cloud_points += pipe.cloud().len() as u64;
         acc.observable += m.observable as u64;
         acc.recovered += m.recovered as u64;
-        acc.errors_mm.extend(m.error_mm.iter().flatten());
+        if acc.errors_mm.len() + MARKER_COUNT <= acc.errors_mm.capacity() {
+            acc.errors_mm.extend(m.error_mm.iter().flatten());
+        }
         for (slot, c) in stats.cameras.iter().take(models.len()).enumerate() {
             match c {
                 CameraOutcome::Detected(s) => {
@@ -466,28 +770,87 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
         acc.pipeline_nanos += pipeline_nanos;
         acc.pipeline_max_nanos = acc.pipeline_max_nanos.max(pipeline_nanos);
         total += 1;
+        if total == WARM_UP_FRAMES {
+            set_role(Role::Hot);
+        }
         let now = Instant::now();
         let last_frame = args.frames == Some(total);
         if now >= next_status || last_frame {
+            // The status report allocates (strings for the line and /status) once per
+            // interval; it is not part of the per-frame path the allocation test counts.
+            let role_before = if total >= WARM_UP_FRAMES {
+                Role::Hot
+            } else {
+                Role::Other
+            };
+            set_role(Role::Other);
+            let said = bump.messages();
+            if said != bump_said {
+                for m in said.iter().filter(|m| !bump_said.contains(m)) {
+                    eprintln!("democap: {m}");
+                }
+                bump_said = said;
+            }
             let elapsed = (clock.now_nanos() - start) as f64 / 1e9;
             let span = (now - last_status).as_secs_f64().max(1e-9);
-            let p50 = percentile_ms(&latencies, 0.5);
-            let p99 = percentile_ms(&latencies, 0.99);
-            println!("{}", acc.line(elapsed, span, models.len(), (p50, p99)));
+            let (window, latency_max, st) = match emit_stats.lock() {
+                Ok(st) => (
+                    st.latencies[..st.len].to_vec(),
+                    st.max_nanos,
+                    (
+                        st.emitted,
+                        st.solved,
+                        st.not_solved,
+                        st.model_failures,
+                        st.model_nanos,
+                        st.marker_error_mm_sum,
+                        st.joint_error_mm_sum,
+                        st.error_frames,
+                        st.send_errors,
+                        st.recorder_drops,
+                        st.recording,
+                        st.recorded_frames,
+                    ),
+                ),
+                Err(_) => (Vec::new(), 0, Default::default()),
+            };
+            let p50 = percentile_ms(&window, 0.5);
+            let p99 = percentile_ms(&window, 0.99);
+            let dropped = handoff.counters.dropped_oldest.load(Ordering::Relaxed);
+            let emitted_now = st.0 - last_emitted;
+            let model_line = if solve_thread.is_some() {
+                format!(
+                    " out={:.1}/s model={:.2}ms err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
+                    emitted_now as f64 / span,
+                    st.4 as f64 / st.1.max(1) as f64 / 1e6,
+                    st.5 / st.7.max(1) as f64,
+                    st.6 / st.7.max(1) as f64,
+                    st.2,
+                    dropped - last_dropped
+                )
+            } else {
+                String::new()
+            };
+            last_emitted = st.0;
+            last_dropped = dropped;
+            println!(
+                "{}{model_line}",
+                acc.line(elapsed, span, models.len(), (p50, p99))
+            );
             // Publish without ever waiting for an HTTP client.
             if let Ok(mut s) = shared.status.try_lock() {
                 *s = Status {
                     name: "democap".into(),
                     version: env!("CARGO_PKG_VERSION").into(),
-                    source: "simulated rig (pose = simulator truth)".into(),
+                    source: source.into(),
                     running_secs: elapsed,
                     frames: total,
                     fps: acc.frames as f64 / span,
                     latency_ms_p50: p50,
                     latency_ms_p99: p99,
-                    latency_ms_max: latencies.iter().max().copied().unwrap_or(0) as f64 / 1e6,
-                    send_errors: sender.as_ref().map_or(0, |s| s.errors),
-                    recorder_drops: recorder.as_ref().map_or(0, |r| r.drops),
+                    latency_ms_max: latency_max as f64 / 1e6,
+                    send_errors: st.8,
+                    recorder_drops: st.9,
                     cameras: (0..models.len())
                         .map(|slot| CameraStatus {
                             id: models[slot].id(),
@@ -516,35 +879,78 @@ pub fn run(args: &RunArgs) -> Result<(), AppError> {
                     calibration: calibration_summary.clone(),
                     calibration_grades: calibration_grades.clone(),
                     bumps: bump_said.clone(),
-                    recording: recorder.as_ref().map(|r| r.path.display().to_string()),
-                    recorded_frames: recorded_total + recorder.as_ref().map_or(0, |r| r.queued),
+                    recording: if st.10 { Some(args.record_dir.display().to_string()) } else { None },
+                    recorded_frames: st.11,
+                    solved_frames: st.1,
+                    not_solved_frames: st.2,
+                    model_failures: st.3,
+                    dropped_frame_sets: dropped,
                 };
             }
+            acc.errors_mm.clear();
             let errors = std::mem::take(&mut acc.errors_mm);
             acc = Interval {
                 errors_mm: errors,
                 ..Interval::default()
             };
-            acc.errors_mm.clear();
             last_status = now;
             next_status = now + interval;
+            set_role(role_before);
         }
     }
-    if let Some(r) = recorder.take() {
-        let path = r.path.clone();
-        match r.stop() {
-            Ok(n) => eprintln!("democap: recorded {n} frames to {}", path.display()),
-            Err(e) => eprintln!("democap: recording failed: {e}"),
-        }
-    }
+    set_role(Role::Other);
+    handoff.close();
+    let emitter = match solve_thread {
+        Some(t) => t
+            .join()
+            .map_err(|_| AppError::Internal("the solve thread panicked".into()))?,
+        None => emitter.ok_or_else(|| AppError::Internal("emitter missing".into()))?,
+    };
+    let mut emitter = emitter;
+    emitter.stop_recording();
     shared.stop.store(true, Ordering::Relaxed);
+    let report = match emit_stats.lock() {
+        Ok(st) => {
+            let window = st.latencies[..st.len].to_vec();
+            RunReport {
+                frame_sets: total,
+                emitted: st.emitted,
+                solved: st.solved,
+                not_solved: st.not_solved,
+                model_failures: st.model_failures,
+                dropped_oldest: handoff.counters.dropped_oldest.load(Ordering::Relaxed),
+                mean_model_ms: st.model_nanos as f64 / st.solved.max(1) as f64 / 1e6,
+                marker_error_mm: st.marker_error_mm_sum / st.error_frames.max(1) as f64,
+                joint_error_mm: st.joint_error_mm_sum / st.error_frames.max(1) as f64,
+                model_allocations_per_call: (
+                    if st.model_allocations_min == u64::MAX {
+                        0
+                    } else {
+                        st.model_allocations_min
+                    },
+                    st.model_allocations_max,
+                ),
+                latency_ms_p50: percentile_ms(&window, 0.5),
+                latency_ms_p99: percentile_ms(&window, 0.99),
+                latency_ms_max: st.max_nanos as f64 / 1e6,
+            }
+        }
+        Err(_) => RunReport {
+            frame_sets: total,
+            ..RunReport::default()
+        },
+    };
     eprintln!(
-        "democap: stopped after {total} frame sets{}",
+        "democap: stopped after {total} frame sets{}: {} sent, {} solved, {} not solved, {} dropped",
         if stop.load(Ordering::Relaxed) {
             " (signal)"
         } else {
             ""
-        }
+        },
+        report.emitted,
+        report.solved,
+        report.not_solved,
+        report.dropped_oldest
     );
-    Ok(())
+    Ok(report)
 }

@@ -66,6 +66,8 @@ fn status_recording_errors_and_discovery() {
             discovery: format!("127.0.0.1:{disc_port}"),
             status_interval_secs: 0.3,
             record_dir: dir,
+            // The stream and export path with the simulator's truth (exact, flagged).
+            model: "off".into(),
             ..RunArgs::default()
         })
     });
@@ -172,6 +174,8 @@ fn osc_bundles_carry_every_joint() {
             http: "off".into(),
             discovery: "off".into(),
             osc: format!("127.0.0.1:{port}"),
+            // The stream and export path with the simulator's truth (exact, flagged).
+            model: "off".into(),
             ..RunArgs::default()
         })
     });

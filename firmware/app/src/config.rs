@@ -1,0 +1,224 @@
+//! `democap run --config FILE`: one TOML file for the rig, the model, the outputs and the
+//! scheduling. Unknown keys and bad values are refused with the key named. The file's values
+//! replace the flags' defaults; a flag given on the command line with a non-default value
+//! wins over the file.
+//!
+//! ```toml
+//! [rig]
+//! file = "board/sim/rigs/cross4.toml"   # simulated rig description (when no cameras)
+//! seed = 7
+//! noise = true
+//!
+//! [model]
+//! path = "model/democap-int8.onnx"       # or "off": stream the simulator's truth
+//! sha256 = "..."                          # optional: refuse any other file
+//!
+//! [output]
+//! udp = "127.0.0.1:9750"
+//! http = "127.0.0.1:9780"
+//! discovery = "127.0.0.1:9751"
+//! osc = "off"
+//! multicast_ttl = 1
+//! record_dir = "recordings"
+//! status_interval_secs = 1.0
+//!
+//! [scheduling]
+//! realtime = false      # SCHED_FIFO for the capture and solve threads
+//! priority = 50         # 1..99
+//! lock_memory = false   # mlockall(MCL_CURRENT | MCL_FUTURE)
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::{AppError, RunArgs};
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileConfig {
+    rig: Option<RigSection>,
+    model: Option<ModelSection>,
+    output: Option<OutputSection>,
+    scheduling: Option<Scheduling>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RigSection {
+    file: Option<PathBuf>,
+    seed: Option<u64>,
+    noise: Option<bool>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ModelSection {
+    path: Option<String>,
+    sha256: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct OutputSection {
+    udp: Option<String>,
+    http: Option<String>,
+    discovery: Option<String>,
+    osc: Option<String>,
+    multicast_ttl: Option<u32>,
+    record_dir: Option<PathBuf>,
+    status_interval_secs: Option<f64>,
+}
+
+/// Real-time scheduling of the hot-loop threads.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scheduling {
+    pub realtime: bool,
+    pub priority: u8,
+    pub lock_memory: bool,
+}
+
+impl Default for Scheduling {
+    fn default() -> Self {
+        Self {
+            realtime: false,
+            priority: 50,
+            lock_memory: false,
+        }
+    }
+}
+
+/// Where the model comes from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ModelChoice {
+    /// No model: the simulated rig's truth is streamed (flagged).
+    Off,
+    /// This file, checked against the SHA-256 when given.
+    File {
+        path: PathBuf,
+        sha256: Option<String>,
+    },
+}
+
+/// Everything `run` needs beyond [`RunArgs`].
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub args: RunArgs,
+    pub model: ModelChoice,
+    pub scheduling: Scheduling,
+}
+
+/// Candidate places of the shipped int8 model, in order: next to the working directory (a
+/// checkout), the installed location, and the source tree this binary was built from.
+pub fn default_model_candidates() -> [PathBuf; 3] {
+    [
+        PathBuf::from("model/democap-int8.onnx"),
+        PathBuf::from("/usr/share/democap/democap-int8.onnx"),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../model/democap-int8.onnx"),
+    ]
+}
+
+fn model_choice(value: &str, sha256: Option<String>) -> Result<ModelChoice, AppError> {
+    match value {
+        "off" => Ok(ModelChoice::Off),
+        "auto" => default_model_candidates()
+            .into_iter()
+            .find(|p| p.is_file())
+            .map(|path| ModelChoice::File { path, sha256 })
+            .ok_or_else(|| {
+                AppError::Input(format!(
+                    "no model file found (looked for {}); pass --model PATH, or --model off to stream the simulator's truth",
+                    default_model_candidates().iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+                ))
+            }),
+        path => Ok(ModelChoice::File { path: PathBuf::from(path), sha256 }),
+    }
+}
+
+/// The settings from the flags and, when `--config` is given, the file.
+pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
+    let mut args = cli.clone();
+    let mut scheduling = Scheduling::default();
+    let mut model = cli.model.clone();
+    let mut sha = cli.model_sha256.clone();
+    if let Some(path) = &cli.config {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| AppError::Input(format!("{}: {e}", path.display())))?;
+        let file: FileConfig = toml::from_str(&text).map_err(|e| {
+            AppError::Config(format!("{}: {}", path.display(), e.to_string().trim()))
+        })?;
+        let d = RunArgs::default();
+        // A flag at its default does not override the file.
+        macro_rules! take {
+            ($field:ident, $value:expr) => {
+                if let Some(v) = $value {
+                    if cli.$field == d.$field {
+                        args.$field = v;
+                    }
+                }
+            };
+        }
+        if let Some(r) = file.rig {
+            if let Some(f) = r.file
+                && cli.rig.is_none()
+            {
+                args.rig = Some(f);
+            }
+            if cli.seed.is_none() {
+                args.seed = r.seed;
+            }
+            if let Some(noise) = r.noise
+                && !cli.no_noise
+            {
+                args.no_noise = !noise;
+            }
+        }
+        if let Some(o) = file.output {
+            take!(udp, o.udp);
+            take!(http, o.http);
+            take!(discovery, o.discovery);
+            take!(osc, o.osc);
+            take!(multicast_ttl, o.multicast_ttl);
+            take!(record_dir, o.record_dir);
+            take!(status_interval_secs, o.status_interval_secs);
+        }
+        if let Some(m) = file.model {
+            if cli.model == d.model
+                && let Some(p) = m.path
+            {
+                model = p;
+            }
+            if sha.is_none() {
+                sha = m.sha256;
+            }
+        }
+        if let Some(s) = file.scheduling {
+            if !(1..=99).contains(&s.priority) {
+                return Err(AppError::Config(format!(
+                    "{}: scheduling.priority = {}: must be 1..99",
+                    path.display(),
+                    s.priority
+                )));
+            }
+            scheduling = s;
+        }
+    }
+    if let Some(h) = &sha
+        && (h.len() != 64 || !h.chars().all(|c| c.is_ascii_hexdigit()))
+    {
+        return Err(AppError::Config(format!(
+            "model sha256 {h:?}: expected 64 hex digits"
+        )));
+    }
+    if !(args.status_interval_secs.is_finite() && args.status_interval_secs > 0.0) {
+        return Err(AppError::Config(
+            "status_interval_secs must be a positive number".into(),
+        ));
+    }
+    Ok(Settings {
+        model: model_choice(&model, sha)?,
+        args,
+        scheduling,
+    })
+}

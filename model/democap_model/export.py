@@ -1,0 +1,132 @@
+"""Export a checkpoint to fp32 ONNX and to int8 QOperator ONNX (static calibration).
+
+    python -m democap_model.export --checkpoint model/runs/main/best.pt --out model/ \
+        --calibration target/datasets/train
+
+The int8 model quantizes the convolutions and their ReLUs (folded into the convolution's uint8
+output with zero point 0), per tensor (QLinearConv with uint8
+activations and int8 weights): tract runs exactly that form as an integer GEMM with the
+requantization fused (`../shared/docs/tract.md`). Concat, the heatmap Adds and the CoM3D head
+stay float between DequantizeLinear and QuantizeLinear; no com.microsoft op is emitted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import pathlib
+import sys
+
+import numpy as np
+import torch
+
+from .data import Dataset, DataError
+from .net import Exported, MarkersToPose, NetConfig
+from .render import VIEW_SIZE
+
+INPUT = "views"
+OUTPUTS = ["keypoints", "confidence"]
+OPSET = 17
+MAX_BYTES = 10 * 1024 * 1024
+
+
+def export_fp32(net: MarkersToPose, path: pathlib.Path):
+    net = net.eval()
+    dummy = torch.zeros(2, 1, VIEW_SIZE, VIEW_SIZE)
+    torch.onnx.export(Exported(net), (dummy,), str(path), input_names=[INPUT],
+                      output_names=OUTPUTS, opset_version=OPSET, dynamo=False,
+                      do_constant_folding=True)
+    import onnx
+    model = onnx.load(str(path))
+    onnx.checker.check_model(model)
+    meta = model.metadata_props.add()
+    meta.key, meta.value = "democap.net", json.dumps(net.cfg.to_dict())
+    onnx.save(model, str(path))
+
+
+class _Reader:
+    def __init__(self, views: np.ndarray):
+        self.views = views
+        self.i = 0
+
+    def get_next(self):
+        if self.i >= len(self.views):
+            return None
+        v = self.views[self.i]
+        self.i += 1
+        return {INPUT: v}
+
+    def rewind(self):
+        self.i = 0
+
+
+def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray):
+    from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType,
+                                          quantize_static)
+    if len(calibration_views) == 0:
+        raise DataError("no calibration views: the int8 model needs training frames")
+    quantize_static(str(fp32), str(out), _Reader(calibration_views),
+                    quant_format=QuantFormat.QOperator, per_channel=False,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                    op_types_to_quantize=["Conv", "Relu"], calibrate_method=CalibrationMethod.MinMax)
+    import onnx
+    model = onnx.load(str(out))
+    bad = sorted({n.op_type for n in model.graph.node if n.domain not in ("", "ai.onnx")})
+    if bad:
+        raise RuntimeError(f"{out}: quantizer emitted ops tract cannot load: {bad}")
+    convs = [n for n in model.graph.node if n.op_type == "Conv"]
+    if convs:
+        raise RuntimeError(f"{out}: {len(convs)} convolution(s) left in float")
+
+
+def sha256(path: pathlib.Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def load_checkpoint(path: pathlib.Path) -> MarkersToPose:
+    if not path.is_file():
+        raise DataError(f"{path}: no such checkpoint")
+    state = torch.load(str(path), map_location="cpu", weights_only=False)
+    if "config" not in state or "model" not in state:
+        raise DataError(f"{path}: not a democap checkpoint (no config/model)")
+    net = MarkersToPose(NetConfig(**state["config"]))
+    net.load_state_dict(state["model"])
+    return net
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--checkpoint", type=pathlib.Path, required=True)
+    ap.add_argument("--out", type=pathlib.Path, required=True)
+    ap.add_argument("--name", default="democap")
+    ap.add_argument("--calibration", type=pathlib.Path, required=True,
+                    help="a dataset split of training frames (never val or test)")
+    ap.add_argument("--calibration-samples", type=int, default=200)
+    args = ap.parse_args(argv)
+    try:
+        net = load_checkpoint(args.checkpoint)
+        ds = Dataset(args.calibration)
+        if ds.split != "train":
+            raise DataError(f"{args.calibration}: calibration must use the train split, not {ds.split}")
+        args.out.mkdir(parents=True, exist_ok=True)
+        fp32 = args.out / f"{args.name}-fp32.onnx"
+        int8 = args.out / f"{args.name}-int8.onnx"
+        export_fp32(net, fp32)
+        rng = np.random.default_rng(7)
+        idx = rng.choice(len(ds), size=min(args.calibration_samples, len(ds)), replace=False)
+        views = ds.render_samples(np.sort(idx))[0].numpy().reshape(-1, 2, 1, VIEW_SIZE, VIEW_SIZE)
+        quantize_int8(fp32, int8, views)
+        for p in (fp32, int8):
+            size = p.stat().st_size
+            if size > MAX_BYTES:
+                raise RuntimeError(f"{p}: {size} bytes, over the 10 MB budget")
+            print(f"{p}: {size} bytes, sha256 {sha256(p)}")
+    except DataError as e:
+        print(f"export: {e}", file=sys.stderr)
+        return 65
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

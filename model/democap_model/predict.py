@@ -1,0 +1,134 @@
+"""Run an exported model (onnxruntime) or a checkpoint on a split; write predictions for democap-eval.
+
+    python -m democap_model.predict --model model/democap-int8.onnx \
+        --dataset target/datasets/test --out target/predictions/int8-test [--cameras 3]
+    democap-eval score --dataset target/datasets/test --predictions target/predictions/int8-test
+
+Writes `pred_markers_mm.npy` [n, 53, 3] and `pred_joints_mm.npy` [n, 19, 3] (float32, NaN
+where the model has no such output, e.g. markers for a pose-only model). `--cameras 3` or `2`
+removes the observations of one or two cameras per sample (seeded, the same for every model)
+before T_N, as the 3- and 2-camera evaluations.
+
+Also writes the fixtures the Rust tract check compares against (`fixtures` subcommand).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+from .data import DataError, Dataset, camera_drops
+from .net import JOINTS, MARKERS
+
+
+def session(path: pathlib.Path, threads: int = 1):
+    import onnxruntime as ort
+    if not path.is_file():
+        raise DataError(f"{path}: no such model")
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+def run_split(model: pathlib.Path, ds: Dataset, cameras: int = 4, batch: int = 64, limit: int | None = None):
+    s = session(model)
+    n = len(ds) if limit is None else min(limit, len(ds))
+    drops = camera_drops(n, cameras)
+    k = s.get_outputs()[1].shape[0]
+    markers = np.full((n, MARKERS, 3), np.nan, dtype=np.float32)
+    joints = np.full((n, JOINTS, 3), np.nan, dtype=np.float32)
+    confidence = np.zeros((n, k), dtype=np.float32)
+    for start in range(0, n, batch):
+        idx = np.arange(start, min(n, start + batch))
+        views, _, scale, offset, _ = ds.render_samples(
+            idx, drop_cameras=None if drops is None else drops[start:start + len(idx)])
+        views = views.numpy()
+        scale, offset = scale.numpy(), offset.numpy()
+        for j in range(len(idx)):
+            kp, cf = s.run(None, {"views": views[j].reshape(2, 1, 160, 160)})
+            mm = (kp - offset[j]) / scale[j]
+            if k == MARKERS + JOINTS:
+                markers[start + j] = mm[:MARKERS]
+                joints[start + j] = mm[MARKERS:]
+            elif k == JOINTS:
+                joints[start + j] = mm
+            else:
+                raise DataError(f"{model}: {k} keypoints, expected {MARKERS + JOINTS} or {JOINTS}")
+            confidence[start + j] = cf
+    return markers, joints, confidence
+
+
+def write_predictions(out: pathlib.Path, markers, joints, meta: dict):
+    out.mkdir(parents=True, exist_ok=True)
+    np.save(out / "pred_markers_mm.npy", markers)
+    np.save(out / "pred_joints_mm.npy", joints)
+    (out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
+def fixtures(models: list[pathlib.Path], ds: Dataset, out: pathlib.Path, count: int):
+    """Raw clouds of `count` samples and each model's onnxruntime outputs on their views."""
+    rng = np.random.default_rng(2024)
+    idx = np.sort(rng.choice(len(ds), size=count, replace=False))
+    points, valid, _ = ds.clouds(idx, None, None)
+    clouds = [points[b][valid[b]] for b in range(len(idx))]
+    offsets = np.concatenate([[0], np.cumsum([len(c) for c in clouds])]).astype(np.int64)
+    out.mkdir(parents=True, exist_ok=True)
+    np.save(out / "cloud_points_mm.npy", np.concatenate(clouds).astype(np.float32))
+    np.save(out / "cloud_offsets.npy", offsets)
+    views, _, scale, offset, _ = ds.render_samples(idx)
+    np.save(out / "normalization.npy", np.stack([scale.numpy(), offset.numpy()], axis=1))
+    index = {"split": ds.split, "samples": [int(i) for i in idx], "models": {}}
+    for m in models:
+        s = session(m)
+        kps, cfs = [], []
+        for j in range(len(idx)):
+            kp, cf = s.run(None, {"views": views[j].numpy().reshape(2, 1, 160, 160)})
+            kps.append(kp)
+            cfs.append(cf)
+        stem = m.stem
+        np.save(out / f"{stem}_keypoints.npy", np.stack(kps).astype(np.float32))
+        np.save(out / f"{stem}_confidence.npy", np.stack(cfs).astype(np.float32))
+        index["models"][m.name] = {"keypoints": f"{stem}_keypoints.npy", "confidence": f"{stem}_confidence.npy"}
+    (out / "index.json").write_text(json.dumps(index, indent=1) + "\n")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("split", help="predictions on a split")
+    p.add_argument("--model", type=pathlib.Path, required=True)
+    p.add_argument("--dataset", type=pathlib.Path, required=True)
+    p.add_argument("--out", type=pathlib.Path, required=True)
+    p.add_argument("--cameras", type=int, default=4)
+    p.add_argument("--limit", type=int)
+    f = sub.add_parser("fixtures", help="stored inputs and onnxruntime outputs for the Rust check")
+    f.add_argument("--models", type=pathlib.Path, nargs="+", required=True)
+    f.add_argument("--dataset", type=pathlib.Path, required=True)
+    f.add_argument("--out", type=pathlib.Path, required=True)
+    f.add_argument("--count", type=int, default=24)
+    args = ap.parse_args(argv)
+    try:
+        ds = Dataset(args.dataset)
+        if args.cmd == "split":
+            t = time.time()
+            markers, joints, _ = run_split(args.model, ds, args.cameras, limit=args.limit)
+            write_predictions(args.out, markers, joints, {"model": str(args.model), "dataset": str(args.dataset),
+                                                          "cameras": args.cameras, "seconds": time.time() - t})
+            print(f"{args.out}: {len(markers)} samples in {time.time() - t:.0f} s")
+        else:
+            fixtures(args.models, ds, args.out, args.count)
+            print(f"{args.out}: {args.count} fixtures")
+    except DataError as e:
+        print(f"predict: {e}", file=sys.stderr)
+        return 65
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,357 @@
+//! The markers-to-pose network on the box: load an exported ONNX model with tract, check it,
+//! and run it into caller-owned fixed buffers.
+//!
+//! The model (exported by `model/democap_model/export.py`) takes the two rendered views as
+//! `views: f32 [2, 1, 160, 160]` and returns `keypoints: f32 [K, 3]` (normalized, 53 markers
+//! then 19 joints for the shipped markers-to-pose model) and `confidence: f32 [K]` (the softmax
+//! peak, min over the two views). The CoM3D decoding and the dual-view fusion are inside the
+//! graph; the caller inverts T_N.
+//!
+//! [`PoseModel::load`] reads the file, verifies an expected SHA-256 when given, checks the
+//! input and output shapes, optimizes once, spawns one state and warms it up. After that,
+//! [`PoseModel::infer`] copies the views into a tensor it recycles and copies the outputs into
+//! the caller's arrays. tract still allocates inside `run()` (one output tensor per node); the
+//! count is measured by `tests/tests/zero_alloc.rs` and reported in docs/benchmarks.md.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use democap_core::render::VIEW_SIZE;
+use sha2::{Digest, Sha256};
+use tract_onnx::prelude::*;
+
+/// Keypoints of the markers-to-pose model: 53 markers then 19 joints.
+pub const KEYPOINTS: usize = democap_core::body::MARKER_COUNT + democap_core::body::JOINT_COUNT;
+/// Floats in the model input: two views of 160 x 160.
+pub const INPUT_LEN: usize = 2 * VIEW_SIZE * VIEW_SIZE;
+
+/// Why a model could not be loaded or run. Every variant names the file.
+#[derive(Debug)]
+pub enum ModelError {
+    /// The file could not be read.
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// The file's SHA-256 is not the configured one.
+    Checksum {
+        path: PathBuf,
+        expected: String,
+        actual: String,
+    },
+    /// tract could not parse or optimize it (corrupt file, unsupported op).
+    Load { path: PathBuf, detail: String },
+    /// It parsed, but its inputs or outputs are not the democap model's.
+    Shape { path: PathBuf, detail: String },
+    /// A run failed.
+    Run { path: PathBuf, detail: String },
+}
+
+impl fmt::Display for ModelError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Read { path, source } => {
+                write!(f, "{}: cannot read the model: {source}", path.display())
+            }
+            Self::Checksum {
+                path,
+                expected,
+                actual,
+            } => write!(
+                f,
+                "{}: SHA-256 is {actual}, the configuration expects {expected} (wrong or corrupt model file)",
+                path.display()
+            ),
+            Self::Load { path, detail } => {
+                write!(f, "{}: not a loadable ONNX model: {detail}", path.display())
+            }
+            Self::Shape { path, detail } => {
+                write!(f, "{}: not a democap pose model: {detail}", path.display())
+            }
+            Self::Run { path, detail } => {
+                write!(f, "{}: inference failed: {detail}", path.display())
+            }
+        }
+    }
+}
+
+impl std::error::Error for ModelError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Self::Read { source, .. } => Some(source),
+            _ => None,
+        }
+    }
+}
+
+/// What the optimized graph runs its convolutions and matrix products on.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct KernelReport {
+    /// Matrix-product nodes on an integer (`i32` accumulator) kernel.
+    pub integer_matmuls: usize,
+    /// Matrix-product nodes on a float kernel.
+    pub float_matmuls: usize,
+    /// Convolution nodes left as such after optimization (tract lowers them to matmuls).
+    pub unlowered_convolutions: usize,
+    /// Every node, for diagnostics.
+    pub nodes: usize,
+}
+
+/// A loaded, optimized, warmed-up pose model with its one state and recycled input.
+pub struct PoseModel {
+    path: PathBuf,
+    sha256: String,
+    plan: Arc<TypedSimplePlan>,
+    state: TypedSimpleState,
+    input: Option<Arc<Tensor>>,
+    keypoints: usize,
+    recycled_inputs: u64,
+}
+
+impl fmt::Debug for PoseModel {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("PoseModel")
+            .field("path", &self.path)
+            .field("sha256", &self.sha256)
+            .field("keypoints", &self.keypoints)
+            .finish_non_exhaustive()
+    }
+}
+
+/// SHA-256 of a file's bytes, lower-case hex.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    let digest = Sha256::digest(bytes);
+    let mut s = String::with_capacity(64);
+    for b in digest {
+        s.push_str(&format!("{b:02x}"));
+    }
+    s
+}
+
+impl PoseModel {
+    /// Loads, checks and warms up the model at `path`. `expected_sha256` (hex) is verified when
+    /// given; `keypoints` is the number of keypoints the caller expects (72 for markers-to-pose;
+    /// `None` accepts any, for the ablation models).
+    pub fn load(
+        path: &Path,
+        expected_sha256: Option<&str>,
+        keypoints: Option<usize>,
+    ) -> Result<Self, ModelError> {
+        let bytes = std::fs::read(path).map_err(|source| ModelError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        let sha256 = sha256_hex(&bytes);
+        if let Some(expected) = expected_sha256
+            && !expected.eq_ignore_ascii_case(&sha256)
+        {
+            return Err(ModelError::Checksum {
+                path: path.to_owned(),
+                expected: expected.to_owned(),
+                actual: sha256,
+            });
+        }
+        let load = |detail: String| ModelError::Load {
+            path: path.to_owned(),
+            detail,
+        };
+        let shape = |detail: String| ModelError::Shape {
+            path: path.to_owned(),
+            detail,
+        };
+        let mut reader = std::io::Cursor::new(&bytes);
+        let inference = tract_onnx::onnx()
+            .model_for_read(&mut reader)
+            .map_err(|e| load(format!("{e:#}")))?;
+        if inference.inputs.len() != 1 {
+            return Err(shape(format!(
+                "{} inputs, expected 1 (views)",
+                inference.inputs.len()
+            )));
+        }
+        if inference.outputs.len() != 2 {
+            return Err(shape(format!(
+                "{} outputs, expected 2 (keypoints, confidence)",
+                inference.outputs.len()
+            )));
+        }
+        let typed = inference
+            .with_input_fact(0, f32::fact([2, 1, VIEW_SIZE, VIEW_SIZE]).into())
+            .and_then(|m| m.into_typed())
+            .map_err(|e| shape(format!("input is not f32 [2, 1, 160, 160]: {e:#}")))?;
+        let out_facts = [typed.output_fact(0), typed.output_fact(1)];
+        let found = out_facts[1]
+            .as_ref()
+            .ok()
+            .and_then(|f| f.shape.as_concrete().and_then(|d| d.first().copied()))
+            .unwrap_or(0);
+        let keypoints = keypoints.unwrap_or(found);
+        let want: [&[usize]; 2] = [&[keypoints, 3], &[keypoints]];
+        for (i, (fact, want)) in out_facts.into_iter().zip(want).enumerate() {
+            let fact = fact.map_err(|e| shape(format!("output {i}: {e:#}")))?;
+            let dims: Option<Vec<usize>> = fact.shape.as_concrete().map(<[usize]>::to_vec);
+            if fact.datum_type != f32::datum_type() || dims.as_deref() != Some(want) {
+                return Err(shape(format!(
+                    "output {i} is {:?} {:?}, expected f32 {want:?}",
+                    fact.datum_type, fact.shape
+                )));
+            }
+        }
+        let plan = typed
+            .into_optimized()
+            .and_then(|m| m.into_runnable())
+            .map_err(|e| load(format!("optimizing: {e:#}")))?;
+        let state = plan
+            .spawn()
+            .map_err(|e| load(format!("spawning a state: {e:#}")))?;
+        let input = Tensor::zero::<f32>(&[2, 1, VIEW_SIZE, VIEW_SIZE])
+            .map_err(|e| load(format!("{e:#}")))?;
+        let mut model = Self {
+            path: path.to_owned(),
+            sha256,
+            plan,
+            state,
+            input: Some(Arc::new(input)),
+            keypoints,
+            recycled_inputs: 0,
+        };
+        // Warm-up: the first runs size tract's scratch buffers.
+        let zeros = vec![0.0f32; INPUT_LEN];
+        let mut kp = vec![[0.0f32; 3]; keypoints];
+        let mut conf = vec![0.0f32; keypoints];
+        for _ in 0..2 {
+            model.infer(&zeros, &mut kp, &mut conf)?;
+        }
+        Ok(model)
+    }
+
+    /// The loaded file's SHA-256.
+    pub fn sha256(&self) -> &str {
+        &self.sha256
+    }
+
+    /// Keypoints per run.
+    pub fn keypoints(&self) -> usize {
+        self.keypoints
+    }
+
+    /// Runs on `views` ([2, 160, 160] row-major, front then back) into the caller's buffers.
+    pub fn infer(
+        &mut self,
+        views: &[f32],
+        keypoints: &mut [[f32; 3]],
+        confidence: &mut [f32],
+    ) -> Result<(), ModelError> {
+        let run = |detail: String| ModelError::Run {
+            path: self.path.clone(),
+            detail,
+        };
+        if views.len() != INPUT_LEN
+            || keypoints.len() != self.keypoints
+            || confidence.len() != self.keypoints
+        {
+            return Err(run(format!(
+                "buffer sizes {} / {} / {}, expected {INPUT_LEN} / {k} / {k}",
+                views.len(),
+                keypoints.len(),
+                confidence.len(),
+                k = self.keypoints
+            )));
+        }
+        let mut arc = match self.input.take() {
+            Some(a) => a,
+            None => Arc::new(
+                Tensor::zero::<f32>(&[2, 1, VIEW_SIZE, VIEW_SIZE])
+                    .map_err(|e| run(format!("{e:#}")))?,
+            ),
+        };
+        match Arc::get_mut(&mut arc) {
+            Some(t) => {
+                let mut view = t
+                    .try_as_plain_ram_mut()
+                    .map_err(|e| run(format!("{e:#}")))?;
+                view.as_slice_mut::<f32>()
+                    .map_err(|e| run(format!("{e:#}")))?
+                    .copy_from_slice(views);
+            }
+            None => {
+                // Still shared with tract: a fresh tensor (counted).
+                let mut t = Tensor::zero::<f32>(&[2, 1, VIEW_SIZE, VIEW_SIZE])
+                    .map_err(|e| run(format!("{e:#}")))?;
+                t.try_as_plain_ram_mut()
+                    .and_then(|mut v| v.as_slice_mut::<f32>().map(|s| s.copy_from_slice(views)))
+                    .map_err(|e| run(format!("{e:#}")))?;
+                arc = Arc::new(t);
+                self.recycled_inputs += 1;
+            }
+        }
+        let outputs = self
+            .state
+            .run(tvec!(arc.clone().into_tvalue()))
+            .map_err(|e| run(format!("{e:#}")))?;
+        self.input = Some(arc);
+        let (Some(kp), Some(cf)) = (outputs.first(), outputs.get(1)) else {
+            return Err(run("fewer than two outputs".to_owned()));
+        };
+        let kp = kp.try_as_plain_ram().and_then(|v| v.as_slice::<f32>());
+        let kp = kp.map_err(|e| run(format!("keypoints: {e:#}")))?;
+        let cf = cf.try_as_plain_ram().and_then(|v| v.as_slice::<f32>());
+        let cf = cf.map_err(|e| run(format!("confidence: {e:#}")))?;
+        if kp.len() != 3 * self.keypoints || cf.len() != self.keypoints {
+            return Err(run(format!(
+                "outputs hold {} / {} values",
+                kp.len(),
+                cf.len()
+            )));
+        }
+        for (dst, src) in keypoints.iter_mut().zip(kp.chunks_exact(3)) {
+            dst.copy_from_slice(src);
+        }
+        confidence.copy_from_slice(cf);
+        Ok(())
+    }
+
+    /// How many times the input tensor could not be recycled (tract still held it).
+    pub fn input_reallocations(&self) -> u64 {
+        self.recycled_inputs
+    }
+
+    /// Which kernels the optimized graph runs (for the int8 check).
+    pub fn kernel_report(&self) -> KernelReport {
+        let model = self.plan.model();
+        let mut r = KernelReport {
+            nodes: model.nodes().len(),
+            ..KernelReport::default()
+        };
+        for node in model.nodes() {
+            let name = node.op().name();
+            if name == "OptMatMul" || name.contains("MatMul") && !name.contains("Pack") {
+                // The kernel names its accumulator: `..._mmm_i32_16x16` vs `..._mmm_f32_...`.
+                let info = format!("{:?}", node.op());
+                if info.contains("mmm_i32_") {
+                    r.integer_matmuls += 1;
+                } else {
+                    r.float_matmuls += 1;
+                }
+            } else if name.contains("Conv") {
+                r.unlowered_convolutions += 1;
+            }
+        }
+        r
+    }
+
+    /// Node names and ops of the optimized graph, one line each (diagnostics).
+    pub fn describe(&self) -> String {
+        let mut s = String::new();
+        for node in self.plan.model().nodes() {
+            s.push_str(&format!(
+                "{} {} {:?}\n",
+                node.name,
+                node.op().name(),
+                node.op()
+            ));
+        }
+        s
+    }
+}

@@ -1,0 +1,174 @@
+//! The shipped models in tract: int8 really runs its convolutions on integer kernels, and both
+//! models reproduce onnxruntime's outputs on the stored fixtures (`model/fixtures/`, written by
+//! `python -m democap_model.predict fixtures`). The fixture views are rendered here by the
+//! firmware's own pipeline from the stored raw clouds, so this also checks that the Rust
+//! renderer feeds the model what the training code rendered.
+
+#![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
+
+use std::path::{Path, PathBuf};
+
+use democap_core::frame::CaptureVolume;
+use democap_core::fuse::CloudPoint;
+use democap_core::pipeline::{CloudPipeline, FrameSetStats, PipelineConfig};
+use democap_model::{KEYPOINTS, ModelError, PoseModel, sha256_hex};
+use democap_tools::npy;
+use glam::Vec3;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
+}
+
+fn load_f32(name: &str) -> (Vec<usize>, Vec<f32>) {
+    let bytes = std::fs::read(root().join("fixtures").join(name)).unwrap();
+    npy::decode_f32(&bytes).unwrap()
+}
+
+/// Views of every fixture cloud, rendered by the core pipeline.
+fn fixture_views() -> Vec<Vec<f32>> {
+    let offsets: (Vec<usize>, Vec<i64>) =
+        npy::decode(&std::fs::read(root().join("fixtures/cloud_offsets.npy")).unwrap()).unwrap();
+    let (_, points) = load_f32("cloud_points_mm.npy");
+    let (_, norm) = load_f32("normalization.npy");
+    let mut pipe = Box::new(CloudPipeline::new(
+        PipelineConfig::default(),
+        CaptureVolume::default_4m(),
+    ));
+    let mut out = Vec::new();
+    for (i, w) in offsets.1.windows(2).enumerate() {
+        let cloud = pipe.cloud_mut();
+        cloud.clear();
+        for p in points[w[0] as usize * 3..w[1] as usize * 3].chunks_exact(3) {
+            assert!(cloud.push(CloudPoint {
+                position_world_mm: Vec3::new(p[0], p[1], p[2]),
+                camera_mask: 1,
+                observation_count: 1,
+            }));
+        }
+        let mut stats = FrameSetStats::default();
+        pipe.normalize_and_render(&mut stats);
+        let n = pipe.normalization().unwrap();
+        // T_N as the training code computed it, bit for bit.
+        assert_eq!(
+            n.scale.to_array(),
+            [norm[i * 6], norm[i * 6 + 1], norm[i * 6 + 2]]
+        );
+        assert_eq!(
+            n.offset.to_array(),
+            [norm[i * 6 + 3], norm[i * 6 + 4], norm[i * 6 + 5]]
+        );
+        out.push(pipe.views().as_slice().to_vec());
+    }
+    out
+}
+
+/// Largest |tract - onnxruntime| over the fixtures: (keypoints, confidence).
+fn compare(model_file: &str, stem: &str) -> (f32, f32, usize) {
+    let mut model = PoseModel::load(&root().join(model_file), None, Some(KEYPOINTS)).unwrap();
+    let (shape, expected_kp) = load_f32(&format!("{stem}_keypoints.npy"));
+    let (_, expected_cf) = load_f32(&format!("{stem}_confidence.npy"));
+    assert_eq!(&shape[1..], &[KEYPOINTS, 3]);
+    let views = fixture_views();
+    assert_eq!(views.len(), shape[0]);
+    let mut kp = [[0.0f32; 3]; KEYPOINTS];
+    let mut cf = [0.0f32; KEYPOINTS];
+    let (mut worst_kp, mut worst_cf) = (0.0f32, 0.0f32);
+    for (i, v) in views.iter().enumerate() {
+        model.infer(v, &mut kp, &mut cf).unwrap();
+        for k in 0..KEYPOINTS {
+            for a in 0..3 {
+                worst_kp =
+                    worst_kp.max((kp[k][a] - expected_kp[(i * KEYPOINTS + k) * 3 + a]).abs());
+            }
+            worst_cf = worst_cf.max((cf[k] - expected_cf[i * KEYPOINTS + k]).abs());
+        }
+    }
+    (worst_kp, worst_cf, views.len())
+}
+
+#[test]
+fn fp32_matches_onnxruntime_on_the_fixtures() {
+    let (kp, cf, n) = compare("democap-fp32.onnx", "democap-fp32");
+    assert!(n >= 20, "{n} fixtures");
+    // Normalized units (the body spans ~0.8): 1e-4 is ~0.2 mm.
+    assert!(kp <= 1e-4, "keypoints differ by {kp}");
+    assert!(cf <= 1e-4, "confidences differ by {cf}");
+}
+
+#[test]
+fn int8_matches_onnxruntime_on_the_fixtures() {
+    let (kp, cf, n) = compare("democap-int8.onnx", "democap-int8");
+    assert!(n >= 20, "{n} fixtures");
+    // Integer GEMMs agree exactly; tract and onnxruntime may round a requantized value
+    // differently by one step, which moves a keypoint by a fraction of a heatmap cell.
+    assert!(
+        kp <= 2e-3,
+        "keypoints differ by {kp} (normalized; 2e-3 is ~4.5 mm)"
+    );
+    assert!(cf <= 2e-2, "confidences differ by {cf}");
+}
+
+#[test]
+fn int8_runs_every_convolution_on_an_integer_kernel() {
+    let model = PoseModel::load(&root().join("democap-int8.onnx"), None, Some(KEYPOINTS)).unwrap();
+    let r = model.kernel_report();
+    assert_eq!(r.unlowered_convolutions, 0, "{}", model.describe());
+    assert_eq!(
+        r.float_matmuls,
+        0,
+        "float matmuls left:\n{}",
+        model.describe()
+    );
+    assert!(
+        r.integer_matmuls >= 20,
+        "only {} integer matmuls:\n{}",
+        r.integer_matmuls,
+        model.describe()
+    );
+    // And the fp32 model really is float: the check can tell the two apart.
+    let fp32 = PoseModel::load(&root().join("democap-fp32.onnx"), None, Some(KEYPOINTS)).unwrap();
+    let f = fp32.kernel_report();
+    assert_eq!(f.integer_matmuls, 0);
+    assert!(f.float_matmuls >= 20);
+}
+
+#[test]
+fn a_missing_corrupt_or_wrong_model_is_refused_by_name() {
+    let dir = std::env::temp_dir().join(format!("democap-model-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let missing = dir.join("nope.onnx");
+    let e = PoseModel::load(&missing, None, Some(KEYPOINTS)).unwrap_err();
+    assert!(matches!(e, ModelError::Read { .. }), "{e}");
+    assert!(e.to_string().contains("nope.onnx"), "{e}");
+
+    let good = std::fs::read(root().join("democap-int8.onnx")).unwrap();
+    let corrupt = dir.join("corrupt.onnx");
+    std::fs::write(&corrupt, &good[..good.len() / 3]).unwrap();
+    let e = PoseModel::load(&corrupt, None, Some(KEYPOINTS)).unwrap_err();
+    assert!(matches!(e, ModelError::Load { .. }), "{e}");
+    assert!(e.to_string().contains("corrupt.onnx"), "{e}");
+
+    let e = PoseModel::load(
+        &root().join("democap-int8.onnx"),
+        Some(&"0".repeat(64)),
+        Some(KEYPOINTS),
+    )
+    .unwrap_err();
+    assert!(matches!(e, ModelError::Checksum { .. }), "{e}");
+    let ok = PoseModel::load(
+        &root().join("democap-int8.onnx"),
+        Some(&sha256_hex(&good)),
+        Some(KEYPOINTS),
+    );
+    assert!(ok.is_ok(), "{:?}", ok.err());
+
+    let e = PoseModel::load(&root().join("democap-int8.onnx"), None, Some(19)).unwrap_err();
+    assert!(matches!(e, ModelError::Shape { .. }), "{e}");
+
+    let mut m = ok.unwrap();
+    let mut kp = [[0.0f32; 3]; KEYPOINTS];
+    let mut cf = [0.0f32; KEYPOINTS];
+    let e = m.infer(&[0.0; 10], &mut kp, &mut cf).unwrap_err();
+    assert!(matches!(e, ModelError::Run { .. }), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,227 @@
+"""The training code's own tests: the torch renderer and T_N against the firmware's golden
+vectors, the decoding, the losses, the data checks, and an interrupted training run that
+resumes where it stopped.
+
+Run: .venv/bin/python -m unittest discover -s model/tests_py -v   (from the repository root)
+"""
+
+import json
+import math
+import pathlib
+import sys
+import tempfile
+import unittest
+
+import numpy as np
+import torch
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "model"))
+
+from democap_model import render  # noqa: E402
+from democap_model.data import Augment, DataError, Dataset, camera_drops  # noqa: E402
+from democap_model.losses import js_loss, wing  # noqa: E402
+from democap_model.net import MarkersToPose, NetConfig, com3d  # noqa: E402
+
+GOLDEN = ROOT / "tests" / "golden"
+
+
+def golden(name):
+    return np.load(GOLDEN / name)
+
+
+class Golden(unittest.TestCase):
+    def test_normalization_and_views_match_the_firmware_exactly(self):
+        index = json.loads((GOLDEN / "index.json").read_text())
+        cases = [c for c in index["clouds"] if c["scaling"] == "per_axis"]
+        self.assertGreaterEqual(len(cases), 4)
+        # All clouds in one padded batch, as training does.
+        clouds = [golden(c["points_mm"]) for c in cases]
+        n = max(len(c) for c in clouds)
+        pts = np.zeros((len(clouds), n, 3), np.float32)
+        valid = np.zeros((len(clouds), n), bool)
+        for i, c in enumerate(clouds):
+            pts[i, :len(c)] = c
+            valid[i, :len(c)] = True
+        p, v = torch.from_numpy(pts), torch.from_numpy(valid)
+        scale, offset = render.normalization(p, v)
+        views = render.render_views(render.normalize(p, scale, offset), v).numpy()
+        for i, c in enumerate(cases):
+            with self.subTest(cloud=c["name"]):
+                expected = golden(c["normalization"])
+                np.testing.assert_array_equal(scale[i].numpy(), expected[0])
+                np.testing.assert_array_equal(offset[i].numpy(), expected[1])
+                worst = float(np.abs(views[i] - golden(c["views"])).max())
+                self.assertLessEqual(worst, 1e-6, f"max abs difference {worst}")
+                self.assertGreater(float(views[i].max()), 0.0)
+
+    def test_com3d_decoding_matches_the_firmware(self):
+        d = json.loads((GOLDEN / "index.json").read_text())["decode"]
+        h = torch.from_numpy(golden(d["heatmaps"]))
+        expected = golden(d["expected"])
+        xf, yf, zf, cf, _ = com3d(h[0:1])
+        xb, yb, zb, cb, _ = com3d(h[1:2])
+        fused = torch.stack([(xf + 1 - xb) / 2, (yf + yb) / 2, (zf + 1 - zb) / 2], -1)[0].numpy()
+        np.testing.assert_allclose(fused, expected[:, :3], rtol=0, atol=1e-5)
+        np.testing.assert_allclose(torch.minimum(cf, cb)[0].numpy(), expected[:, 3], rtol=1e-4, atol=1e-6)
+
+    def test_projection_targets_the_decoded_position(self):
+        # A heatmap peaked at the projected cell decodes back to the keypoint.
+        kp = torch.tensor([[[0.3125, 0.7125, 0.4]]])   # cell centres: col 12, row 11
+        cells = render.project_keypoints(kp)[0, 0]     # [view, (col, row)]
+        for view in (0, 1):
+            col, row = cells[view]
+            h = torch.full((1, 1, 40, 40), -50.0)
+            h[0, 0, int(round(float(row))), int(round(float(col)))] = 50.0
+            x, y, _, conf, _ = com3d(h)
+            want_x = 0.3125 if view == 0 else 0.6875
+            self.assertAlmostEqual(float(x), want_x, delta=1e-4)
+            self.assertAlmostEqual(float(y), 0.7125, delta=1e-4)
+            self.assertGreater(float(conf), 0.99)
+
+
+class Losses(unittest.TestCase):
+    def test_wing_is_continuous_and_log_then_linear(self):
+        w, eps = 10.0, 2.0
+        below = wing(torch.tensor(w - 1e-4))
+        above = wing(torch.tensor(w + 1e-4))
+        self.assertAlmostEqual(float(below), float(above), places=3)
+        self.assertAlmostEqual(float(wing(torch.tensor(1.0))), w * math.log(1.5), places=5)
+        self.assertAlmostEqual(float(wing(torch.tensor(30.0)) - wing(torch.tensor(20.0))), 10.0, places=4)
+
+    def test_js_is_zero_on_the_target_and_bounded(self):
+        truth = torch.tensor([[[0.5, 0.5, 0.5], [0.2, 0.8, 0.3]]])
+        present = torch.ones(1, 2, dtype=torch.bool)
+        from democap_model.losses import gaussian_targets
+        q = gaussian_targets(truth, 2)
+        self.assertLess(float(js_loss(torch.log(q.clamp(min=1e-30)), truth, present)), 1e-6)
+        flat = torch.full_like(q, -math.log(1600))
+        far = float(js_loss(flat, truth, present))
+        self.assertGreater(far, 0.3)
+        self.assertLessEqual(far, math.log(2) + 1e-6)
+        # Missing truth does not count.
+        present[0, 1] = False
+        self.assertLessEqual(float(js_loss(flat, truth, present)), math.log(2) + 1e-6)
+
+
+def write_split(dir_, n=12, split="train", seed=0, break_offsets=False):
+    """A small split in the dataset tool's format: bodies of 53 points with truth."""
+    rng = np.random.default_rng(seed)
+    d = pathlib.Path(dir_) / split
+    d.mkdir(parents=True)
+    markers = rng.normal(0, 300, size=(n, 53, 3)).astype(np.float32) + np.array([0, 1000, 0], np.float32)
+    joints = rng.normal(0, 300, size=(n, 19, 3)).astype(np.float32) + np.array([0, 1000, 0], np.float32)
+    clouds = [m[rng.random(53) < 0.8] for m in markers]
+    offsets = np.concatenate([[0], np.cumsum([len(c) for c in clouds])]).astype(np.int64)
+    if break_offsets:
+        offsets[-1] += 3
+    pts = np.concatenate(clouds).astype(np.float32)
+    masks = rng.integers(1, 16, size=len(pts)).astype(np.uint8)
+    np.save(d / "cloud_offsets.npy", offsets)
+    np.save(d / "cloud_points_mm.npy", pts)
+    np.save(d / "cloud_camera_mask.npy", masks)
+    np.save(d / "markers_mm.npy", markers)
+    np.save(d / "joints_mm.npy", joints)
+    (d / "index.json").write_text(json.dumps({"split": split, "samples": n}))
+    return d
+
+
+class Data(unittest.TestCase):
+    def test_missing_empty_and_inconsistent_splits_are_refused_by_file(self):
+        with tempfile.TemporaryDirectory() as t:
+            with self.assertRaisesRegex(DataError, "index.json"):
+                Dataset(pathlib.Path(t) / "nothing")
+            d = write_split(t, break_offsets=True)
+            with self.assertRaisesRegex(DataError, "cloud_offsets.npy"):
+                Dataset(d)
+        with tempfile.TemporaryDirectory() as t:
+            d = write_split(t)
+            (d / "joints_mm.npy").unlink()
+            with self.assertRaisesRegex(DataError, "joints_mm.npy: missing"):
+                Dataset(d)
+        with tempfile.TemporaryDirectory() as t:
+            d = write_split(t, n=1)
+            np.save(d / "cloud_offsets.npy", np.zeros(1, np.int64))
+            np.save(d / "cloud_points_mm.npy", np.zeros((0, 3), np.float32))
+            np.save(d / "cloud_camera_mask.npy", np.zeros(0, np.uint8))
+            with self.assertRaisesRegex(DataError, "no samples"):
+                Dataset(d)
+
+    def test_dropping_a_camera_removes_only_what_it_alone_saw(self):
+        with tempfile.TemporaryDirectory() as t:
+            ds = Dataset(write_split(t))
+            idx = np.arange(len(ds))
+            full, fv, _ = ds.clouds(idx, None, None)
+            drops = [(0,)] * len(ds)
+            part, pv, _ = ds.clouds(idx, None, None, drop_cameras=drops)
+            for i in idx:
+                m = ds.masks[ds.offsets[i]:ds.offsets[i + 1]]
+                self.assertEqual(int(pv[i].sum()), int(np.sum(m != 1)))
+            self.assertEqual(camera_drops(5, 4), None)
+            self.assertTrue(all(len(d) == 2 for d in camera_drops(5, 2)))
+
+    def test_augmentation_rotates_cloud_and_truth_together(self):
+        with tempfile.TemporaryDirectory() as t:
+            ds = Dataset(write_split(t))
+            aug = Augment(drop_camera_p=0.0, gap_p=0.0, ghosts_mean=0.0)
+            idx = np.arange(4)
+            p0, v0, t0 = ds.clouds(idx, None, None)
+            p1, v1, t1 = ds.clouds(idx, np.random.default_rng(3), aug)
+            for b in range(4):
+                a = p0[b][v0[b]]
+                r = p1[b][v1[b]]
+                # Rigid: distances between points and from points to truth are kept.
+                d0 = np.linalg.norm(a[:, None] - t0[b][None, :53], axis=-1)
+                d1 = np.linalg.norm(r[:, None] - t1[b][None, :53], axis=-1)
+                np.testing.assert_allclose(d0, d1, rtol=1e-4, atol=0.05)
+                self.assertGreater(float(np.abs(a - r).max()), 1.0)
+
+
+class Training(unittest.TestCase):
+    def test_an_interrupted_run_resumes_where_it_stopped(self):
+        from democap_model import train
+        with tempfile.TemporaryDirectory() as t:
+            tr = write_split(t, split="train")
+            va = write_split(t, split="val", seed=1)
+            out = pathlib.Path(t) / "run"
+            common = ["--train", str(tr), "--val", str(va), "--out", str(out), "--width", "8",
+                      "--steps", "6", "--batch", "2", "--val-every", "3", "--val-samples", "4",
+                      "--checkpoint-every", "1", "--threads", "1"]
+            self.assertEqual(train.main(common + ["--max-minutes", "1e-9"]), 0)
+            state = torch.load(out / "latest.pt", weights_only=False)
+            self.assertEqual(state["step"], 1)
+            self.assertEqual(train.main(common), 0)
+            state = torch.load(out / "latest.pt", weights_only=False)
+            self.assertEqual(state["step"], 6)
+            log = [json.loads(x) for x in (out / "train.log").read_text().splitlines()]
+            self.assertTrue(any("val" in r for r in log))
+            self.assertTrue((out / "best.pt").is_file())
+            run = json.loads((out / "run.json").read_text())
+            self.assertEqual(run["step"], 6)
+            # Another network into the same folder is refused, not mixed.
+            self.assertEqual(train.main(common[:-8] + ["--width", "12", "--steps", "6", "--batch", "2",
+                                                     "--threads", "1"]), 65)
+
+    def test_training_refuses_the_test_split_for_choosing(self):
+        from democap_model import train
+        with tempfile.TemporaryDirectory() as t:
+            tr = write_split(t, split="train")
+            te = write_split(t, split="test", seed=1)
+            self.assertEqual(train.main(["--train", str(tr), "--val", str(te), "--out", str(pathlib.Path(t) / "r"),
+                                         "--steps", "1", "--threads", "1"]), 65)
+
+    def test_the_exported_graph_equals_the_training_graph(self):
+        torch.manual_seed(0)
+        net = MarkersToPose(NetConfig(width=8)).eval()
+        views = torch.rand(1, 2, 160, 160) * (torch.rand(1, 2, 160, 160) > 0.97)
+        from democap_model.net import Exported
+        with torch.no_grad():
+            a = net(views)
+            kp, conf = Exported(net)(views.reshape(2, 1, 160, 160))
+        np.testing.assert_allclose(a["keypoints"][0].numpy(), kp.numpy(), atol=1e-6)
+        np.testing.assert_allclose(a["confidence"][0].numpy(), conf.numpy(), atol=1e-6)
+        self.assertEqual(tuple(kp.shape), (72, 3))
+
+
+if __name__ == "__main__":
+    unittest.main()
