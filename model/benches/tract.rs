@@ -38,8 +38,8 @@ fn main() {
             vec![vec![0.0; INPUT_LEN]]
         }
     };
-    println!("| model | keypoints | median (ms) | p90 (ms) | runs |");
-    println!("|---|---:|---:|---:|---:|");
+    println!("| model | runtime | median (ms) | p90 (ms) | runs |");
+    println!("|---|---|---:|---:|---:|");
     for path in &paths {
         let mut model = match PoseModel::load(path, None, None) {
             Ok(m) => m,
@@ -66,7 +66,7 @@ fn main() {
             .collect();
         samples.sort_unstable_by(f64::total_cmp);
         println!(
-            "| {} | {k} | {:.2} | {:.2} | {} |",
+            "| {} | tract | {:.2} | {:.2} | {} |",
             path.file_name()
                 .map(|n| n.to_string_lossy())
                 .unwrap_or_default(),

@@ -1,6 +1,6 @@
 """Run an exported model (onnxruntime) or a checkpoint on a split; write predictions for democap-eval.
 
-    python -m democap_model.predict --model model/democap-int8.onnx \
+    python -m democap_model.predict split --model model/democap-int8.onnx \
         --dataset target/datasets/test --out target/predictions/int8-test [--cameras 3]
     democap-eval score --dataset target/datasets/test --predictions target/predictions/int8-test
 
@@ -36,14 +36,20 @@ def session(path: pathlib.Path, threads: int = 1):
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
-def run_split(model: pathlib.Path, ds: Dataset, cameras: int = 4, batch: int = 64, limit: int | None = None):
-    s = session(model)
+def run_split(models: list[pathlib.Path], ds: Dataset, cameras: int = 4, batch: int = 64,
+              limit: int | None = None):
+    """Predictions of every model on the same rendered inputs: [(markers, joints, confidence)]."""
+    sessions = [session(m) for m in models]
     n = len(ds) if limit is None else min(limit, len(ds))
     drops = camera_drops(n, cameras)
-    k = s.get_outputs()[1].shape[0]
-    markers = np.full((n, MARKERS, 3), np.nan, dtype=np.float32)
-    joints = np.full((n, JOINTS, 3), np.nan, dtype=np.float32)
-    confidence = np.zeros((n, k), dtype=np.float32)
+    results = []
+    for m, s in zip(models, sessions):
+        k = s.get_outputs()[1].shape[0]
+        if k not in (MARKERS + JOINTS, JOINTS):
+            raise DataError(f"{m}: {k} keypoints, expected {MARKERS + JOINTS} or {JOINTS}")
+        results.append((np.full((n, MARKERS, 3), np.nan, dtype=np.float32),
+                        np.full((n, JOINTS, 3), np.nan, dtype=np.float32),
+                        np.zeros((n, k), dtype=np.float32)))
     for start in range(0, n, batch):
         idx = np.arange(start, min(n, start + batch))
         views, _, scale, offset, _ = ds.render_samples(
@@ -51,17 +57,17 @@ def run_split(model: pathlib.Path, ds: Dataset, cameras: int = 4, batch: int = 6
         views = views.numpy()
         scale, offset = scale.numpy(), offset.numpy()
         for j in range(len(idx)):
-            kp, cf = s.run(None, {"views": views[j].reshape(2, 1, 160, 160)})
-            mm = (kp - offset[j]) / scale[j]
-            if k == MARKERS + JOINTS:
-                markers[start + j] = mm[:MARKERS]
-                joints[start + j] = mm[MARKERS:]
-            elif k == JOINTS:
-                joints[start + j] = mm
-            else:
-                raise DataError(f"{model}: {k} keypoints, expected {MARKERS + JOINTS} or {JOINTS}")
-            confidence[start + j] = cf
-    return markers, joints, confidence
+            v = views[j].reshape(2, 1, 160, 160)
+            for s, (markers, joints, confidence) in zip(sessions, results):
+                kp, cf = s.run(None, {"views": v})
+                mm = (kp - offset[j]) / scale[j]
+                if len(cf) == MARKERS + JOINTS:
+                    markers[start + j] = mm[:MARKERS]
+                    joints[start + j] = mm[MARKERS:]
+                else:
+                    joints[start + j] = mm
+                confidence[start + j] = cf
+    return results
 
 
 def write_predictions(out: pathlib.Path, markers, joints, meta: dict):
@@ -102,9 +108,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("split", help="predictions on a split")
-    p.add_argument("--model", type=pathlib.Path, required=True)
+    p.add_argument("--model", type=pathlib.Path, action="append", required=True,
+                   help="repeat for several models on the same inputs")
     p.add_argument("--dataset", type=pathlib.Path, required=True)
-    p.add_argument("--out", type=pathlib.Path, required=True)
+    p.add_argument("--out", type=pathlib.Path, action="append", required=True,
+                   help="one per --model, in order")
     p.add_argument("--cameras", type=int, default=4)
     p.add_argument("--limit", type=int)
     f = sub.add_parser("fixtures", help="stored inputs and onnxruntime outputs for the Rust check")
@@ -116,11 +124,14 @@ def main(argv=None):
     try:
         ds = Dataset(args.dataset)
         if args.cmd == "split":
+            if len(args.out) != len(args.model):
+                raise DataError(f"{len(args.model)} --model but {len(args.out)} --out")
             t = time.time()
-            markers, joints, _ = run_split(args.model, ds, args.cameras, limit=args.limit)
-            write_predictions(args.out, markers, joints, {"model": str(args.model), "dataset": str(args.dataset),
-                                                          "cameras": args.cameras, "seconds": time.time() - t})
-            print(f"{args.out}: {len(markers)} samples in {time.time() - t:.0f} s")
+            results = run_split(args.model, ds, args.cameras, limit=args.limit)
+            for m, out, (markers, joints, _) in zip(args.model, args.out, results):
+                write_predictions(out, markers, joints, {"model": str(m), "dataset": str(args.dataset),
+                                                         "cameras": args.cameras, "seconds": time.time() - t})
+                print(f"{out}: {len(markers)} samples in {time.time() - t:.0f} s")
         else:
             fixtures(args.models, ds, args.out, args.count)
             print(f"{args.out}: {args.count} fixtures")

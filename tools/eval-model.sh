@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Scores the shipped models with the project's eval tool (docs/accuracy.md, model/README.md):
+# int8 and fp32 on Bandai val and test and on the SFU real-placement set, and int8 on test
+# with only 3 and 2 of the 4 cameras. Needs the dataset splits in target/datasets (made by
+# democap-dataset). Writes predictions and JSON reports under target/eval/ and prints the
+# comparison table.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+tools/setup.sh >/dev/null
+DS=${DS:-target/datasets}
+OUT=target/eval
+mkdir -p "$OUT"
+cargo build -q --release --locked -p democap-tools --bin democap-eval
+EVAL=target/release/democap-eval
+py() { (cd model && OMP_NUM_THREADS=1 ../.venv/bin/python -m democap_model.predict "$@"); }
+reports=()
+for split in val test sfu; do
+    py split --dataset "../$DS/$split" --model democap-int8.onnx --out "../$OUT/int8-$split" \
+        --model democap-fp32.onnx --out "../$OUT/fp32-$split" &
+done
+for cams in 3 2; do
+    py split --dataset "../$DS/test" --cameras "$cams" --model democap-int8.onnx \
+        --out "../$OUT/int8-test-${cams}cams" &
+done
+wait
+for split in val test sfu; do
+    for p in int8 fp32; do
+        $EVAL score --dataset "$DS/$split" --predictions "$OUT/$p-$split" --name "$p" \
+            --json "$OUT/$p-$split.json" >/dev/null
+        reports+=("$OUT/$p-$split.json")
+    done
+done
+for cams in 3 2; do
+    $EVAL score --dataset "$DS/test" --predictions "$OUT/int8-test-${cams}cams" \
+        --name "int8, $cams of 4 cameras" --json "$OUT/int8-test-${cams}cams.json" >/dev/null
+    reports+=("$OUT/int8-test-${cams}cams.json")
+done
+$EVAL compare "${reports[@]}"
