@@ -83,7 +83,10 @@ fn compare(model_file: &str, stem: &str) -> (f32, f32, usize) {
             worst_cf = worst_cf.max((cf[k] - expected_cf[i * KEYPOINTS + k]).abs());
         }
     }
-    println!("{model_file}: worst |tract - onnxruntime| over {} fixtures: keypoints {worst_kp:.2e}, confidence {worst_cf:.2e}", views.len());
+    println!(
+        "{model_file}: worst |tract - onnxruntime| over {} fixtures: keypoints {worst_kp:.2e}, confidence {worst_cf:.2e}",
+        views.len()
+    );
     (worst_kp, worst_cf, views.len())
 }
 
