@@ -8,6 +8,8 @@ output with zero point 0), per tensor (QLinearConv with uint8
 activations and int8 weights): tract runs exactly that form as an integer GEMM with the
 requantization fused (`../shared/docs/tract.md`). Concat, the heatmap Adds and the CoM3D head
 stay float between DequantizeLinear and QuantizeLinear; no com.microsoft op is emitted.
+Activation ranges: the 99.99th percentile of 600 training frames (chosen on val over MinMax
+on 200 and on 600 frames: int8 - fp32 MPJPE 0.8 mm against 7.0 and 2.2 mm).
 """
 
 from __future__ import annotations
@@ -69,7 +71,8 @@ def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.n
     quantize_static(str(fp32), str(out), _Reader(calibration_views),
                     quant_format=QuantFormat.QOperator, per_channel=False,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                    op_types_to_quantize=["Conv", "Relu"], calibrate_method=CalibrationMethod.MinMax)
+                    op_types_to_quantize=["Conv", "Relu"], calibrate_method=CalibrationMethod.Percentile,
+                    extra_options={"CalibPercentile": 99.99})
     import onnx
     model = onnx.load(str(out))
     bad = sorted({n.op_type for n in model.graph.node if n.domain not in ("", "ai.onnx")})
@@ -102,7 +105,7 @@ def main(argv=None):
     ap.add_argument("--name", default="democap")
     ap.add_argument("--calibration", type=pathlib.Path, required=True,
                     help="a dataset split of training frames (never val or test)")
-    ap.add_argument("--calibration-samples", type=int, default=200)
+    ap.add_argument("--calibration-samples", type=int, default=600)
     args = ap.parse_args(argv)
     try:
         net = load_checkpoint(args.checkpoint)

@@ -52,6 +52,15 @@ fn role() -> u8 {
     ROLE.try_with(Cell::get).unwrap_or(0)
 }
 
+/// Runs `f` with this thread's role set to `role`, then restores the previous role.
+pub fn with_role<R>(role: Role, f: impl FnOnce() -> R) -> R {
+    let before = ROLE.try_with(Cell::get).unwrap_or(0);
+    let _ = ROLE.try_with(|r| r.set(role as u8));
+    let out = f();
+    let _ = ROLE.try_with(|r| r.set(before));
+    out
+}
+
 /// A global allocator that counts allocations by [`Role`]. The binary does not install it;
 /// the allocation tests do (`#[global_allocator] static A: CountingAllocator = ...`).
 #[derive(Debug)]

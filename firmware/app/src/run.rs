@@ -32,7 +32,7 @@ use glam::Vec3;
 
 use crate::config::ModelChoice;
 use crate::control::{CameraStatus, Shared, Status, start_discovery, start_http};
-use crate::hot::{Handoff, Job, Role, Solver, set_role};
+use crate::hot::{Handoff, Job, Role, Solver, set_role, with_role};
 use crate::output::{PoseSender, Recorder, encode_frame};
 use crate::{AppError, RunArgs};
 use democap_core::wire::FLAG_NOT_SOLVED;
@@ -291,27 +291,25 @@ impl Emitter {
     fn follow_recording_request(&mut self) {
         let want = self.shared.recording_requested.load(Ordering::Relaxed);
         if want && self.recorder.is_none() {
-            set_role(Role::Other);
-            let unix = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs());
-            match Recorder::start(&self.record_dir, unix) {
-                Ok(r) => {
-                    eprintln!("democap: recording to {}", r.path.display());
-                    self.recorder = Some(r);
+            with_role(Role::Other, || {
+                let unix = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_secs());
+                match Recorder::start(&self.record_dir, unix) {
+                    Ok(r) => {
+                        eprintln!("democap: recording to {}", r.path.display());
+                        self.recorder = Some(r);
+                    }
+                    Err(e) => {
+                        eprintln!("democap: cannot record: {e}");
+                        self.shared
+                            .recording_requested
+                            .store(false, Ordering::Relaxed);
+                    }
                 }
-                Err(e) => {
-                    eprintln!("democap: cannot record: {e}");
-                    self.shared
-                        .recording_requested
-                        .store(false, Ordering::Relaxed);
-                }
-            }
-            set_role(Role::Hot);
+            });
         } else if !want && self.recorder.is_some() {
-            set_role(Role::Other);
-            self.stop_recording();
-            set_role(Role::Hot);
+            with_role(Role::Other, || self.stop_recording());
         }
     }
 

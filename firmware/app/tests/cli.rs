@@ -158,96 +158,66 @@ fn devices_with_none_present_says_so_and_exits_0() {
     assert_eq!(out.status.code(), Some(78));
 }
 
+/// `democap run --frames 1 --config FILE` with `text` in FILE (plus `extra` arguments):
+/// (exit code, stderr).
+fn run_with_config(cfg: &std::path::Path, text: &str, extra: &[&str]) -> (Option<i32>, String) {
+    std::fs::write(cfg, text).unwrap();
+    let out = democap()
+        .args(["run", "--frames", "1", "--config"])
+        .arg(cfg)
+        .args(extra)
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+const QUIET: &str = "[output]\nudp = \"off\"\nhttp = \"off\"\ndiscovery = \"off\"\n";
+
 #[test]
 fn a_config_file_with_an_unknown_key_or_a_bad_model_is_refused_by_name() {
     let dir = std::env::temp_dir().join(format!("democap-cfg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let cfg = dir.join("democap.toml");
-    std::fs::write(&cfg, "[output]\nudp = \"off\"\nhttp = \"off\"\ndiscovery = \"off\"\n[model]\npathh = \"x.onnx\"\n").unwrap();
-    let out = democap()
-        .args(["run", "--frames", "1", "--config"])
-        .arg(&cfg)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(78), "{stderr}");
+
+    let (code, stderr) =
+        run_with_config(&cfg, &format!("{QUIET}[model]\npathh = \"x.onnx\"\n"), &[]);
+    assert_eq!(code, Some(78), "{stderr}");
     assert!(
         stderr.contains("pathh") && stderr.contains("democap.toml"),
         "{stderr}"
     );
 
-    std::fs::write(&cfg, "[scheduling]\npriority = 120\n").unwrap();
-    let out = democap()
-        .args(["run", "--frames", "1", "--config"])
-        .arg(&cfg)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(78), "{stderr}");
+    let (code, stderr) = run_with_config(&cfg, "[scheduling]\npriority = 120\n", &[]);
+    assert_eq!(code, Some(78), "{stderr}");
     assert!(stderr.contains("priority"), "{stderr}");
 
     // A missing model file: 66, naming it.
     let missing = dir.join("missing.onnx");
-    std::fs::write(&cfg, format!("[model]\npath = \"{}\"\n[output]\nudp = \"off\"\nhttp = \"off\"\ndiscovery = \"off\"\n", missing.display())).unwrap();
-    let out = democap()
-        .args(["run", "--frames", "1", "--config"])
-        .arg(&cfg)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(66), "{stderr}");
+    let text = format!("{QUIET}[model]\npath = \"{}\"\n", missing.display());
+    let (code, stderr) = run_with_config(&cfg, &text, &[]);
+    assert_eq!(code, Some(66), "{stderr}");
     assert!(stderr.contains("missing.onnx"), "{stderr}");
 
-    // A corrupt model file: 78, naming it; a wrong checksum: 78, naming both sums.
+    // A corrupt model file: 78, naming it; a wrong checksum: 78.
     let corrupt = dir.join("corrupt.onnx");
     std::fs::write(&corrupt, b"not a model").unwrap();
-    let out = democap()
-        .args([
-            "run",
-            "--frames",
-            "1",
-            "--udp",
-            "off",
-            "--http",
-            "off",
-            "--discovery",
-            "off",
-            "--model",
-        ])
-        .arg(&corrupt)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(78), "{stderr}");
+    let corrupt_arg = corrupt.display().to_string();
+    let (code, stderr) = run_with_config(&cfg, QUIET, &["--model", &corrupt_arg]);
+    assert_eq!(code, Some(78), "{stderr}");
     assert!(stderr.contains("corrupt.onnx"), "{stderr}");
-    let out = democap()
-        .args([
-            "run",
-            "--frames",
-            "1",
-            "--udp",
-            "off",
-            "--http",
-            "off",
-            "--discovery",
-            "off",
-        ])
-        .args(["--model-sha256", &"ab".repeat(32)])
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(78), "{stderr}");
+    let (code, stderr) = run_with_config(&cfg, QUIET, &["--model-sha256", &"ab".repeat(32)]);
+    assert_eq!(code, Some(78), "{stderr}");
     assert!(stderr.contains("SHA-256"), "{stderr}");
 
-    // A good file runs: the config's outputs and model are used.
-    std::fs::write(&cfg, "[rig]\nseed = 3\nnoise = false\n[model]\npath = \"off\"\n[output]\nudp = \"off\"\nhttp = \"off\"\ndiscovery = \"off\"\nstatus_interval_secs = 0.1\n").unwrap();
-    let out = democap()
-        .args(["run", "--frames", "5", "--fast", "--config"])
-        .arg(&cfg)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{stderr}");
+    // A good file runs: the config's rig seed, model and outputs are used.
+    let text = format!(
+        "{QUIET}status_interval_secs = 0.1\n[rig]\nseed = 3\nnoise = false\n[model]\npath = \"off\"\n"
+    );
+    let (code, stderr) = run_with_config(&cfg, &text, &["--fast"]);
+    assert_eq!(code, Some(0), "{stderr}");
     assert!(stderr.contains("seed 3"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
