@@ -17,7 +17,7 @@ for crate in $(cargo tree -p democap-core -e normal --prefix none --offline 2>/d
 done
 
 # No adapter, model or tool crate may depend on the binary.
-for pkg in democap-board democap-sim democap-tools democap-calib; do
+for pkg in democap-board democap-sim democap-tools democap-calib democap-model; do
     if cargo tree -p "$pkg" -e normal --prefix none --offline 2>/dev/null \
         | grep -q '^democap v'; then
         echo "check-deps: $pkg depends on the app crate 'democap'" >&2
@@ -39,5 +39,12 @@ if cargo tree -p democap-calib -e normal --prefix none --offline | grep -q '^dem
     echo "check-deps: democap-calib depends on democap-sim" >&2
     status=1
 fi
+# The model crate loads and runs the network: the core and tract, no adapter, no simulator.
+for dep in democap-board democap-sim democap-calib; do
+    if cargo tree -p democap-model -e normal --prefix none --offline | grep -q "^$dep v"; then
+        echo "check-deps: democap-model depends on $dep" >&2
+        status=1
+    fi
+done
 [ "$status" -eq 0 ] && echo "check-deps: crate map arrows hold"
 exit "$status"
