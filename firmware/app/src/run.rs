@@ -198,6 +198,7 @@ fn percentile_ms(window: &[u64], p: f64) -> f64 {
 }
 
 /// Latency samples and output counters, written by whichever thread emits frames.
+#[derive(Clone, Copy)]
 struct EmitStats {
     latencies: [u64; LATENCY_WINDOW],
     len: usize,
@@ -791,45 +792,28 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             }
             let elapsed = (clock.now_nanos() - start) as f64 / 1e9;
             let span = (now - last_status).as_secs_f64().max(1e-9);
-            let (window, latency_max, st) = match emit_stats.lock() {
-                Ok(st) => (
-                    st.latencies[..st.len].to_vec(),
-                    st.max_nanos,
-                    (
-                        st.emitted,
-                        st.solved,
-                        st.not_solved,
-                        st.model_failures,
-                        st.model_nanos,
-                        st.marker_error_mm_sum,
-                        st.joint_error_mm_sum,
-                        st.error_frames,
-                        st.send_errors,
-                        st.recorder_drops,
-                        st.recording,
-                        st.recorded_frames,
-                    ),
-                ),
-                Err(_) => (Vec::new(), 0, Default::default()),
-            };
-            let p50 = percentile_ms(&window, 0.5);
-            let p99 = percentile_ms(&window, 0.99);
+            // A copy of the solve side's counters (fixed size, no allocation under the lock).
+            let st = emit_stats.lock().map(|st| *st).unwrap_or_default();
+            let window = &st.latencies[..st.len];
+            let latency_max = st.max_nanos;
+            let p50 = percentile_ms(window, 0.5);
+            let p99 = percentile_ms(window, 0.99);
             let dropped = handoff.counters.dropped_oldest.load(Ordering::Relaxed);
-            let emitted_now = st.0 - last_emitted;
+            let emitted_now = st.emitted - last_emitted;
             let model_line = if solve_thread.is_some() {
                 format!(
                     " out={:.1}/s model={:.2}ms err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
                     emitted_now as f64 / span,
-                    st.4 as f64 / st.1.max(1) as f64 / 1e6,
-                    st.5 / st.7.max(1) as f64,
-                    st.6 / st.7.max(1) as f64,
-                    st.2,
+                    st.model_nanos as f64 / st.solved.max(1) as f64 / 1e6,
+                    st.marker_error_mm_sum / st.error_frames.max(1) as f64,
+                    st.joint_error_mm_sum / st.error_frames.max(1) as f64,
+                    st.not_solved,
                     dropped - last_dropped
                 )
             } else {
                 String::new()
             };
-            last_emitted = st.0;
+            last_emitted = st.emitted;
             last_dropped = dropped;
             println!(
                 "{}{model_line}",
@@ -847,8 +831,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     latency_ms_p50: p50,
                     latency_ms_p99: p99,
                     latency_ms_max: latency_max as f64 / 1e6,
-                    send_errors: st.8,
-                    recorder_drops: st.9,
+                    send_errors: st.send_errors,
+                    recorder_drops: st.recorder_drops,
                     cameras: (0..models.len())
                         .map(|slot| CameraStatus {
                             id: models[slot].id(),
@@ -877,11 +861,11 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     calibration: calibration_summary.clone(),
                     calibration_grades: calibration_grades.clone(),
                     bumps: bump_said.clone(),
-                    recording: if st.10 { Some(args.record_dir.display().to_string()) } else { None },
-                    recorded_frames: st.11,
-                    solved_frames: st.1,
-                    not_solved_frames: st.2,
-                    model_failures: st.3,
+                    recording: if st.recording { Some(args.record_dir.display().to_string()) } else { None },
+                    recorded_frames: st.recorded_frames,
+                    solved_frames: st.solved,
+                    not_solved_frames: st.not_solved,
+                    model_failures: st.model_failures,
                     dropped_frame_sets: dropped,
                 };
             }
