@@ -3,7 +3,8 @@
 //! `cargo bench -p democap-model --bench tract -- [MODEL.onnx ...]` (default: the shipped
 //! `model/democap-fp32.onnx` and `model/democap-int8.onnx`) prints, per model, the median and
 //! p90 time of one `infer` (both views) over 200 runs on inputs rendered from stored fixtures
-//! (`model/fixtures/`), one thread. Results go to docs/benchmarks.md.
+//! (`model/fixtures/`), on one thread and with tract's matrix products on two. Results go to
+//! docs/benchmarks.md.
 
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
@@ -38,9 +39,9 @@ fn main() {
             vec![vec![0.0; INPUT_LEN]]
         }
     };
-    println!("| model | runtime | median (ms) | p90 (ms) | runs |");
-    println!("|---|---|---:|---:|---:|");
-    for path in &paths {
+    println!("| model | runtime | threads | median (ms) | p90 (ms) | runs |");
+    println!("|---|---|---:|---:|---:|---:|");
+    for (path, threads) in paths.iter().flat_map(|p| [(p, 1), (p, 2)]) {
         let mut model = match PoseModel::load(path, None, None) {
             Ok(m) => m,
             Err(e) => {
@@ -48,6 +49,10 @@ fn main() {
                 std::process::exit(66);
             }
         };
+        if let Err(e) = model.set_threads(threads, None) {
+            eprintln!("{e}");
+            std::process::exit(70);
+        }
         let k = model.keypoints();
         let mut kp = vec![[0.0f32; 3]; k];
         let mut cf = vec![0.0f32; k];
@@ -66,7 +71,7 @@ fn main() {
             .collect();
         samples.sort_unstable_by(f64::total_cmp);
         println!(
-            "| {} | tract | {:.2} | {:.2} | {} |",
+            "| {} | tract | {threads} | {:.2} | {:.2} | {} |",
             path.file_name()
                 .map(|n| n.to_string_lossy())
                 .unwrap_or_default(),

@@ -23,6 +23,7 @@ import sys
 import numpy as np
 import torch
 
+from . import split_views
 from .data import Dataset, DataError
 from .net import Exported, MarkersToPose, NetConfig
 from .render import VIEW_SIZE
@@ -120,7 +121,9 @@ def main(argv=None):
         idx = rng.choice(len(ds), size=min(args.calibration_samples, len(ds)), replace=False)
         views = ds.render_samples(np.sort(idx))[0].numpy().reshape(-1, 2, 1, VIEW_SIZE, VIEW_SIZE)
         quantize_int8(fp32, int8, views)
-        for p in (fp32, int8):
+        # The per-view branches, for the two views on two threads (split_views.py).
+        branches = split_views.split(fp32) + split_views.split(int8)
+        for p in (fp32, int8, *branches):
             size = p.stat().st_size
             if size > MAX_BYTES:
                 raise RuntimeError(f"{p}: {size} bytes, over the 10 MB budget")

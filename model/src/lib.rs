@@ -13,6 +13,10 @@
 //! the caller's arrays. tract still allocates inside `run()` (one output tensor per node); the
 //! count is measured by `tests/tests/zero_alloc.rs` and reported in docs/benchmarks.md.
 
+pub mod pair;
+
+pub use pair::{ViewPair, branch_paths};
+
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -20,6 +24,7 @@ use std::sync::Arc;
 use democap_core::render::VIEW_SIZE;
 use sha2::{Digest, Sha256};
 use tract_onnx::prelude::*;
+use tract_onnx::tract_core::tract_linalg::multithread::{Executor, multithread_tract_scope};
 
 /// Keypoints of the markers-to-pose model: 53 markers then 19 joints.
 pub const KEYPOINTS: usize = democap_core::body::MARKER_COUNT + democap_core::body::JOINT_COUNT;
@@ -107,6 +112,9 @@ pub struct PoseModel {
     input: Option<Arc<Tensor>>,
     keypoints: usize,
     recycled_inputs: u64,
+    /// tract's executor for this model's calls: `None` runs on the calling thread only.
+    executor: Option<Executor>,
+    threads: usize,
 }
 
 impl fmt::Debug for PoseModel {
@@ -215,15 +223,60 @@ impl PoseModel {
             input: Some(Arc::new(input)),
             keypoints,
             recycled_inputs: 0,
+            executor: None,
+            threads: 1,
         };
-        // Warm-up: the first runs size tract's scratch buffers.
-        let zeros = vec![0.0f32; INPUT_LEN];
-        let mut kp = vec![[0.0f32; 3]; keypoints];
-        let mut conf = vec![0.0f32; keypoints];
-        for _ in 0..2 {
-            model.infer(&zeros, &mut kp, &mut conf)?;
-        }
+        model.warm_up()?;
         Ok(model)
+    }
+
+    /// The first runs size tract's scratch buffers.
+    fn warm_up(&mut self) -> Result<(), ModelError> {
+        let zeros = vec![0.0f32; INPUT_LEN];
+        let mut kp = vec![[0.0f32; 3]; self.keypoints];
+        let mut conf = vec![0.0f32; self.keypoints];
+        for _ in 0..2 {
+            self.infer(&zeros, &mut kp, &mut conf)?;
+        }
+        Ok(())
+    }
+
+    /// Runs tract's matrix products on `threads` worker threads (1: on the calling thread,
+    /// the default). `on_worker_start` runs first on each worker (the firmware tags them for
+    /// its allocation probe). Warms the model up again.
+    pub fn set_threads(
+        &mut self,
+        threads: usize,
+        on_worker_start: Option<fn()>,
+    ) -> Result<(), ModelError> {
+        if !(1..=64).contains(&threads) {
+            return Err(ModelError::Load {
+                path: self.path.clone(),
+                detail: format!("{threads} threads: must be 1..64"),
+            });
+        }
+        if threads == 1 {
+            self.executor = None;
+        } else {
+            let mut builder = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("democap-tract-{i}"));
+            if let Some(f) = on_worker_start {
+                builder = builder.start_handler(move |_| f());
+            }
+            let pool = builder.build().map_err(|e| ModelError::Load {
+                path: self.path.clone(),
+                detail: format!("starting {threads} tract threads: {e}"),
+            })?;
+            self.executor = Some(Executor::MultiThread(Arc::new(pool)));
+        }
+        self.threads = threads;
+        self.warm_up()
+    }
+
+    /// Threads of tract's matrix products (1: the calling thread only).
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     /// The loaded file's SHA-256.
@@ -286,10 +339,15 @@ impl PoseModel {
                 self.recycled_inputs += 1;
             }
         }
-        let outputs = self
-            .state
-            .run(tvec!(arc.clone().into_tvalue()))
-            .map_err(|e| run(format!("{e:#}")))?;
+        let input = tvec!(arc.clone().into_tvalue());
+        let outputs = match &self.executor {
+            Some(executor) => {
+                let state = &mut self.state;
+                multithread_tract_scope(executor.clone(), move || state.run(input))
+            }
+            None => self.state.run(input),
+        }
+        .map_err(|e| run(format!("{e:#}")))?;
         self.input = Some(arc);
         let (Some(kp), Some(cf)) = (outputs.first(), outputs.get(1)) else {
             return Err(run("fewer than two outputs".to_owned()));

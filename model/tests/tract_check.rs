@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use democap_core::frame::CaptureVolume;
 use democap_core::fuse::CloudPoint;
 use democap_core::pipeline::{CloudPipeline, FrameSetStats, PipelineConfig};
-use democap_model::{KEYPOINTS, ModelError, PoseModel, sha256_hex};
+use democap_model::{KEYPOINTS, ModelError, PoseModel, ViewPair, sha256_hex};
 use democap_tools::npy;
 use glam::Vec3;
 
@@ -117,6 +117,61 @@ fn int8_matches_onnxruntime_on_the_fixtures() {
         "keypoints differ by {kp} (normalized; 2e-3 is ~4.5 mm)"
     );
     assert!(cf <= 2e-2, "confidences differ by {cf}");
+}
+
+#[test]
+fn the_two_view_branches_on_two_threads_equal_the_whole_graph() {
+    // Each branch is the whole graph's own subgraph (same weights, same scales) and the
+    // fusion is done in the graph's operation order, so the results should be identical.
+    let limit = if cfg!(target_arch = "aarch64") {
+        3
+    } else {
+        usize::MAX
+    };
+    let views = fixture_views();
+    // Under qemu's soft-float emulation an fp32 run takes ~20 s: there, int8 only.
+    let files: &[&str] = if cfg!(target_arch = "aarch64") {
+        &["democap-int8.onnx"]
+    } else {
+        &["democap-int8.onnx", "democap-fp32.onnx"]
+    };
+    for file in files {
+        let mut whole = PoseModel::load(&root().join(file), None, Some(KEYPOINTS)).unwrap();
+        let mut pair = ViewPair::load(&root().join(file), KEYPOINTS, None).unwrap();
+        let (mut a_kp, mut a_cf) = ([[0.0f32; 3]; KEYPOINTS], [0.0f32; KEYPOINTS]);
+        let (mut b_kp, mut b_cf) = ([[0.0f32; 3]; KEYPOINTS], [0.0f32; KEYPOINTS]);
+        let mut worst = 0.0f32;
+        for v in views.iter().take(limit) {
+            whole.infer(v, &mut a_kp, &mut a_cf).unwrap();
+            pair.infer(v, &mut b_kp, &mut b_cf).unwrap();
+            for k in 0..KEYPOINTS {
+                for d in 0..3 {
+                    worst = worst.max((a_kp[k][d] - b_kp[k][d]).abs());
+                }
+                worst = worst.max((a_cf[k] - b_cf[k]).abs());
+            }
+        }
+        println!("{file}: worst |whole - view pair| {worst:.2e}");
+        assert!(worst <= 1e-6, "{file}: the view pair differs by {worst}");
+    }
+    // A model without its branch files is refused naming the missing file.
+    let dir = std::env::temp_dir().join(format!("democap-pair-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(
+        root().join("democap-int8.view0.onnx"),
+        dir.join("m.view0.onnx"),
+    )
+    .unwrap();
+    let e = ViewPair::load(&dir.join("m.onnx"), KEYPOINTS, None).unwrap_err();
+    assert!(
+        matches!(&e, ModelError::Read { path, .. } if path.ends_with("m.view1.onnx")),
+        "{e}"
+    );
+    // The whole graph is not a branch.
+    std::fs::copy(root().join("democap-int8.onnx"), dir.join("m.view1.onnx")).unwrap();
+    let e = ViewPair::load(&dir.join("m.onnx"), KEYPOINTS, None).unwrap_err();
+    assert!(matches!(e, ModelError::Shape { .. }), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

@@ -1,9 +1,12 @@
 //! The whole hot loop allocation-free: `democap run` on the simulated rig with the shipped
-//! int8 model, in-process, for 10,000 frame sets after warm-up, with a counting global
-//! allocator. The capture and solve threads count every allocation after their warm-up;
-//! allocations inside the model call (tract's `run()`) are counted apart and must be the
-//! same number on every call (no growth). The once-per-interval status report (strings for
-//! the status line and `/status`) is outside the counted per-frame path.
+//! int8 model, in-process, for 10,000 frame sets after warm-up, with the binary's global
+//! allocator (`democap::alloc::CountingAllocator`). The capture and solve threads count every
+//! allocation after their warm-up and must make none. Inside the model call, tract's `run()`
+//! allocates its per-node tensors; the allocator serves those from the pool reserved at
+//! start-up, so the system allocator sees none of them either: the test asserts zero system
+//! allocations per model call, the same number of pool blocks on every call, and a pool that
+//! stops growing at warm-up. The once-per-interval status report (strings for the status
+//! line and `/status`) is outside the counted per-frame path.
 //!
 //! The same run checks that the loop streams: a UDP receiver on this thread decodes the
 //! pose frames and finds solved, labelled markers and joints with latency stamps.
@@ -66,8 +69,10 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
     let model = MODEL_ALLOCATIONS.load(Ordering::Relaxed);
     let (frames, solved, with_markers, stamped) = receiver.join().unwrap();
     println!(
-        "{report:#?}\nhot-path allocations: {hot}; inside the model: {model} in all, {:?} per call; received {frames} frames, {solved} solved",
-        report.model_allocations_per_call
+        "{report:#?}\nhot-path allocations: {hot}; inside the model: {model} from the system in all, {:?} per call, {:?} pool blocks per call, {} KiB of the pool carved; received {frames} frames, {solved} solved",
+        report.model_allocations_per_call,
+        report.model_pool_allocations_per_call,
+        report.model_pool_carved_bytes / 1024
     );
     assert_eq!(
         report.frame_sets,
@@ -77,8 +82,19 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
         hot, 0,
         "the capture and solve threads allocated {hot} times after warm-up"
     );
-    let (lo, hi) = report.model_allocations_per_call;
-    assert_eq!(lo, hi, "allocations per model call vary: {lo}..{hi}");
+    assert_eq!(
+        report.model_allocations_per_call,
+        (0, 0),
+        "model calls reached the system allocator"
+    );
+    let (lo, hi) = report.model_pool_allocations_per_call;
+    assert_eq!(lo, hi, "pool allocations per model call vary: {lo}..{hi}");
+    assert!(lo > 0, "the model call took nothing from the pool");
+    assert!(report.model_pool_carved_bytes > 0);
+    assert_eq!(
+        report.model_pool_carved_bytes, report.model_pool_carved_bytes_at_warm_up,
+        "the model pool grew after warm-up"
+    );
     // Every frame set is either solved, not solved (flagged) or dropped (counted).
     assert_eq!(report.emitted + report.dropped_oldest, report.frame_sets);
     assert_eq!(report.solved + report.not_solved, report.emitted);
@@ -98,4 +114,46 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
         "a solved frame without 53 markers and 19 joints"
     );
     assert_eq!(stamped, frames, "a frame with out-of-order latency stamps");
+
+    // The same with the two views on two threads (the back view's thread allocates only
+    // inside model calls, from the pool): a shorter run.
+    let args = RunArgs {
+        frames: Some(democap::run::WARM_UP_FRAMES + 2_000),
+        view_threads: 2,
+        udp: "off".into(),
+        ..args
+    };
+    let before_hot = HOT_ALLOCATIONS.load(Ordering::Relaxed);
+    let before_model = MODEL_ALLOCATIONS.load(Ordering::Relaxed);
+    let report = democap::run::run_with_report(&args).unwrap();
+    let hot = HOT_ALLOCATIONS.load(Ordering::Relaxed) - before_hot;
+    println!(
+        "two view threads: hot-path allocations {hot}, model from the system {:?} per call, pool {:?} per call, {} solved",
+        report.model_allocations_per_call, report.model_pool_allocations_per_call, report.solved
+    );
+    assert_eq!(hot, 0, "two view threads: {hot} hot-path allocations");
+    assert_eq!(report.model_allocations_per_call, (0, 0));
+    assert_eq!(
+        MODEL_ALLOCATIONS.load(Ordering::Relaxed),
+        before_model,
+        "two view threads: model calls reached the system allocator"
+    );
+    let (lo, hi) = report.model_pool_allocations_per_call;
+    assert_eq!(lo, hi, "two view threads: pool allocations per call vary");
+    assert!(lo > 0);
+    // Two threads share the pool's free lists, so how many blocks of one size are live at
+    // once depends on how their calls interleave, and a new peak can carve a block after
+    // warm-up. It is bounded (at most each thread's own peak, added) and never reaches the
+    // system allocator; assert it stays a sliver of the pool.
+    let growth = report.model_pool_carved_bytes - report.model_pool_carved_bytes_at_warm_up;
+    println!(
+        "two view threads: pool carved {} KiB at warm-up, +{growth} bytes after",
+        report.model_pool_carved_bytes_at_warm_up / 1024
+    );
+    assert!(
+        growth <= report.model_pool_carved_bytes / 100,
+        "two view threads: the pool grew by {growth} bytes after warm-up"
+    );
+    assert!(report.solved >= 500, "only {} solved", report.solved);
+    assert_eq!(report.not_solved, 0);
 }

@@ -5,6 +5,7 @@ pub mod baselines;
 pub mod dataset;
 pub mod eval;
 pub mod export;
+pub mod frames;
 pub mod golden;
 pub mod npy;
 pub mod placement_fit;

@@ -47,6 +47,17 @@ impl Element for i64 {
     }
 }
 
+impl Element for u16 {
+    const DESCR: &'static str = "<u2";
+    const SIZE: usize = 2;
+    fn write_le(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+    fn read_le(bytes: &[u8]) -> Self {
+        u16::from_le_bytes([bytes[0], bytes[1]])
+    }
+}
+
 impl Element for u8 {
     const DESCR: &'static str = "|u1";
     const SIZE: usize = 1;

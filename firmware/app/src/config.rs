@@ -12,6 +12,8 @@
 //! [model]
 //! path = "model/democap-int8.onnx"       # or "off": stream the simulator's truth
 //! sha256 = "..."                          # optional: refuse any other file
+//! pool_mib = 16                           # memory reserved for the model's calls (0: none)
+//! view_threads = 1                        # 2: the back view on a thread of its own
 //!
 //! [output]
 //! udp = "127.0.0.1:9750"
@@ -56,6 +58,8 @@ struct RigSection {
 struct ModelSection {
     path: Option<String>,
     sha256: Option<String>,
+    pool_mib: Option<u32>,
+    view_threads: Option<u8>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -107,7 +111,12 @@ pub struct Settings {
     pub args: RunArgs,
     pub model: ModelChoice,
     pub scheduling: Scheduling,
+    /// Memory reserved at start-up for the model's calls, MiB (0: the system allocator).
+    pub model_pool_mib: u32,
 }
+
+/// Default of `[model] pool_mib`: the shipped model's calls carve about 4.2 MiB of it.
+pub const DEFAULT_MODEL_POOL_MIB: u32 = 16;
 
 /// Candidate places of the shipped int8 model, in order: next to the working directory (a
 /// checkout), the installed location, and the source tree this binary was built from.
@@ -142,6 +151,7 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
     let mut scheduling = Scheduling::default();
     let mut model = cli.model.clone();
     let mut sha = cli.model_sha256.clone();
+    let mut model_pool_mib = DEFAULT_MODEL_POOL_MIB;
     if let Some(path) = &cli.config {
         let text = std::fs::read_to_string(path)
             .map_err(|e| AppError::Input(format!("{}: {e}", path.display())))?;
@@ -192,6 +202,26 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
             if sha.is_none() {
                 sha = m.sha256;
             }
+            if let Some(mib) = m.pool_mib {
+                if mib > 4096 {
+                    return Err(AppError::Config(format!(
+                        "{}: model.pool_mib = {mib}: must be 0 (no pool) to 4096",
+                        path.display()
+                    )));
+                }
+                model_pool_mib = mib;
+            }
+            if let Some(t) = m.view_threads {
+                if !(1..=2).contains(&t) {
+                    return Err(AppError::Config(format!(
+                        "{}: model.view_threads = {t}: must be 1 or 2",
+                        path.display()
+                    )));
+                }
+                if cli.view_threads == d.view_threads {
+                    args.view_threads = t;
+                }
+            }
         }
         if let Some(s) = file.scheduling {
             if !(1..=99).contains(&s.priority) {
@@ -220,5 +250,6 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
         model: model_choice(&model, sha)?,
         args,
         scheduling,
+        model_pool_mib,
     })
 }

@@ -1,6 +1,6 @@
 //! The hot loop's parts that are not the core's: the bounded hand-off between the capture and
 //! solve threads, the solve stage (model -> markers, joints, orientations, confidences), and
-//! the allocation probe that proves the loop allocation-free.
+//! the allocation probe that proves the loop allocation-free (`crate::alloc`).
 //!
 //! Threads: `democap-capture` (trigger, cameras, frame grouping, detect, fuse, T_N, render)
 //! hands a [`Job`] to `democap-solve` (inference, inverse T_N, orientations, encode, send)
@@ -8,7 +8,6 @@
 //! behind, the oldest waiting frame set is dropped and counted, the newest always gets in, and
 //! neither side ever waits on the other for more than the consumer's poll interval.
 
-use std::cell::Cell;
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex};
@@ -20,91 +19,14 @@ use democap_core::normalize::Normalization;
 use democap_core::pipeline::FrameSetStats;
 use democap_core::render::{VIEW_COUNT, VIEW_PIXELS};
 use democap_core::wire::{JointSample, MarkerSample, PoseFrame};
-use democap_model::{ModelError, PoseModel};
+use democap_model::{ModelError, PoseModel, ViewPair};
 use democap_sim::placement::joint_orientations;
 use glam::Vec3;
 
-/// Who is running on a thread, for the allocation probe.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[repr(u8)]
-pub enum Role {
-    /// Not part of the hot loop (start-up, status, HTTP, the test harness).
-    Other = 0,
-    /// A hot-loop thread after its warm-up.
-    Hot = 1,
-    /// A hot-loop thread inside the model call.
-    Model = 2,
-}
-
-thread_local! {
-    static ROLE: Cell<u8> = const { Cell::new(0) };
-}
-
-/// Allocations counted by [`CountingAllocator`] on hot threads outside / inside the model.
-pub static HOT_ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-pub static MODEL_ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-pub fn set_role(role: Role) {
-    let _ = ROLE.try_with(|r| r.set(role as u8));
-}
-
-fn role() -> u8 {
-    ROLE.try_with(Cell::get).unwrap_or(0)
-}
-
-/// Runs `f` with this thread's role set to `role`, then restores the previous role.
-pub fn with_role<R>(role: Role, f: impl FnOnce() -> R) -> R {
-    let before = ROLE.try_with(Cell::get).unwrap_or(0);
-    let _ = ROLE.try_with(|r| r.set(role as u8));
-    let out = f();
-    let _ = ROLE.try_with(|r| r.set(before));
-    out
-}
-
-/// A global allocator that counts allocations by [`Role`]. The binary does not install it;
-/// the allocation tests do (`#[global_allocator] static A: CountingAllocator = ...`).
-#[derive(Debug)]
-pub struct CountingAllocator;
-
-#[allow(
-    unsafe_code,
-    reason = "a GlobalAlloc implementation is unsafe by definition"
-)]
-// SAFETY: every call is forwarded unchanged to the system allocator; the counting touches
-// only atomics and a const-initialized thread-local Cell (no allocation, no destructor).
-unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
-        count();
-        // SAFETY: forwarded with the caller's layout.
-        unsafe { std::alloc::System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
-        // SAFETY: ptr came from System.alloc/realloc with this layout.
-        unsafe { std::alloc::System.dealloc(ptr, layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
-        count();
-        // SAFETY: forwarded with the caller's layout.
-        unsafe { std::alloc::System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: forwarded unchanged.
-        unsafe { std::alloc::System.realloc(ptr, layout, new_size) }
-    }
-}
-
-fn count() {
-    match role() {
-        1 => {
-            HOT_ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        2 => {
-            MODEL_ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        _ => {}
-    }
-}
+pub use crate::alloc::{
+    CountingAllocator, HOT_ALLOCATIONS, MODEL_ALLOCATIONS, POOL_ALLOCATIONS, POOL_CARVED_BYTES,
+    Role, set_role, with_role,
+};
 
 /// Drop and hand-off counters of a [`Handoff`].
 #[derive(Debug, Default)]
@@ -256,6 +178,9 @@ pub const OBSERVED_GATE_MM: f32 = 50.0;
 #[derive(Debug)]
 pub struct Solver {
     pub model: PoseModel,
+    /// The model's two view branches on two threads, when configured: runs instead of
+    /// `model` (same results, `model/tests/tract_check.rs`).
+    pub pair: Option<ViewPair>,
     keypoints: [[f32; 3]; KEYPOINT_COUNT],
     confidence: [f32; KEYPOINT_COUNT],
     markers: [Vec3; MARKER_COUNT],
@@ -266,6 +191,7 @@ impl Solver {
     pub fn new(model: PoseModel) -> Self {
         Self {
             model,
+            pair: None,
             keypoints: [[0.0; 3]; KEYPOINT_COUNT],
             confidence: [0.0; KEYPOINT_COUNT],
             markers: [Vec3::ZERO; MARKER_COUNT],
@@ -277,9 +203,12 @@ impl Solver {
     /// joints (world mm, orientations, confidences 0..255).
     pub fn solve(&mut self, job: &mut Job) -> Result<(), ModelError> {
         set_role(Role::Model);
-        let r = self
-            .model
-            .infer(&job.views, &mut self.keypoints, &mut self.confidence);
+        let r = match &mut self.pair {
+            Some(pair) => pair.infer(&job.views, &mut self.keypoints, &mut self.confidence),
+            None => self
+                .model
+                .infer(&job.views, &mut self.keypoints, &mut self.confidence),
+        };
         set_role(Role::Hot);
         r?;
         let Some(n) = job.normalization else {

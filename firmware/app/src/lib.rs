@@ -7,6 +7,7 @@
 
 use std::path::PathBuf;
 
+pub mod alloc;
 pub mod calibrate;
 pub mod config;
 pub mod control;
@@ -27,6 +28,11 @@ pub struct RunArgs {
     /// Refuse a model file whose SHA-256 (hex) is not this one.
     #[arg(long)]
     pub model_sha256: Option<String>,
+    /// Threads for the model: 1 runs both views on the solve thread; 2 runs the front view
+    /// there and the back view on a thread of its own (the model's `.view0/.view1.onnx`
+    /// branch files; same results, about half the model time).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=2))]
+    pub view_threads: u8,
     /// Rig description (TOML) for the simulated rig; the built-in four-camera cross if not
     /// given.
     #[arg(long)]
@@ -76,6 +82,7 @@ impl Default for RunArgs {
             config: None,
             model: "auto".into(),
             model_sha256: None,
+            view_threads: 1,
             rig: None,
             frames: None,
             fast: false,

@@ -7,6 +7,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use democap::{RunArgs, run};
 
+/// Counts the hot loop's allocations and serves the model's calls from the memory reserved
+/// at start-up (`democap::alloc`); everything else goes to the system allocator unchanged.
+#[global_allocator]
+static ALLOCATOR: democap::alloc::CountingAllocator = democap::alloc::CountingAllocator;
+
 /// Four D415s and a marker suit in, labelled markers and a skeleton out.
 #[derive(Parser, Debug)]
 #[command(version, about)]

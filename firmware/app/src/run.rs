@@ -200,10 +200,14 @@ fn percentile_ms(window: &[u64], p: f64) -> f64 {
 /// Latency samples and output counters, written by whichever thread emits frames.
 #[derive(Clone, Copy)]
 struct EmitStats {
+    /// Trigger -> sent, ns (last LATENCY_WINDOW frames).
     latencies: [u64; LATENCY_WINDOW],
+    /// Last camera frame received -> sent (the processing latency), ns, same frames.
+    processing: [u64; LATENCY_WINDOW],
     len: usize,
     next: usize,
     max_nanos: u64,
+    processing_max_nanos: u64,
     emitted: u64,
     solved: u64,
     not_solved: u64,
@@ -215,6 +219,9 @@ struct EmitStats {
     /// Allocations inside one model call: fewest and most seen (with the counting allocator).
     model_allocations_min: u64,
     model_allocations_max: u64,
+    pool_allocations_min: u64,
+    pool_allocations_max: u64,
+    pool_carved_at_warm_up: usize,
     send_errors: u64,
     recorder_drops: u64,
     recording: bool,
@@ -225,9 +232,11 @@ impl Default for EmitStats {
     fn default() -> Self {
         Self {
             latencies: [0; LATENCY_WINDOW],
+            processing: [0; LATENCY_WINDOW],
             len: 0,
             next: 0,
             max_nanos: 0,
+            processing_max_nanos: 0,
             emitted: 0,
             solved: 0,
             not_solved: 0,
@@ -238,6 +247,9 @@ impl Default for EmitStats {
             error_frames: 0,
             model_allocations_min: u64::MAX,
             model_allocations_max: 0,
+            pool_allocations_min: u64::MAX,
+            pool_allocations_max: 0,
+            pool_carved_at_warm_up: 0,
             send_errors: 0,
             recorder_drops: 0,
             recording: false,
@@ -247,11 +259,13 @@ impl Default for EmitStats {
 }
 
 impl EmitStats {
-    fn latency(&mut self, nanos: u64) {
+    fn latency(&mut self, nanos: u64, processing_nanos: u64) {
         self.latencies[self.next] = nanos;
+        self.processing[self.next] = processing_nanos;
         self.next = (self.next + 1) % LATENCY_WINDOW;
         self.len = (self.len + 1).min(LATENCY_WINDOW);
         self.max_nanos = self.max_nanos.max(nanos);
+        self.processing_max_nanos = self.processing_max_nanos.max(processing_nanos);
     }
 }
 
@@ -268,10 +282,21 @@ pub struct RunReport {
     /// Mean error of the solved markers / joints against the simulator's truth, mm.
     pub marker_error_mm: f64,
     pub joint_error_mm: f64,
+    /// System allocations per model call after warm-up (min, max): zero with the pool.
     pub model_allocations_per_call: (u64, u64),
+    /// Allocations per model call served by the model pool after warm-up (min, max).
+    pub model_pool_allocations_per_call: (u64, u64),
+    /// Bytes of the model pool carved into blocks by the end of the run (its high water).
+    pub model_pool_carved_bytes: usize,
+    /// The same when the solve thread's warm-up ended (equal to the above: no growth).
+    pub model_pool_carved_bytes_at_warm_up: usize,
     pub latency_ms_p50: f64,
     pub latency_ms_p99: f64,
     pub latency_ms_max: f64,
+    /// Last camera frame received -> packet sent, ms (the last 1,024 frames; max: all).
+    pub processing_ms_p50: f64,
+    pub processing_ms_p99: f64,
+    pub processing_ms_max: f64,
 }
 
 /// Frames out: UDP, OSC and the recorder, on the thread that finishes frames.
@@ -353,7 +378,8 @@ impl Emitter {
             }
         }
         if let Ok(mut st) = self.stats.lock() {
-            st.latency(latency);
+            let processing = latency.saturating_sub(frame.stamps.last_frame_offset_nanos as u64);
+            st.latency(latency, processing);
             st.emitted += 1;
             st.send_errors = self.sender.as_ref().map_or(0, |s| s.errors);
             st.recorder_drops = self.recorder.as_ref().map_or(0, |r| r.drops);
@@ -384,6 +410,7 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
         emitter.follow_recording_request();
         let mut flags = job.flags;
         let before = crate::hot::MODEL_ALLOCATIONS.load(Ordering::Relaxed);
+        let before_pool = crate::hot::POOL_ALLOCATIONS.load(Ordering::Relaxed);
         let t = Instant::now();
         let result = if job.normalization.is_some() {
             Some(solver.solve(&mut job))
@@ -392,6 +419,7 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
         };
         let model_nanos = t.elapsed().as_nanos() as u64;
         let during = crate::hot::MODEL_ALLOCATIONS.load(Ordering::Relaxed) - before;
+        let during_pool = crate::hot::POOL_ALLOCATIONS.load(Ordering::Relaxed) - before_pool;
         let solved = matches!(result, Some(Ok(())));
         if !solved {
             flags |= FLAG_NOT_SOLVED;
@@ -428,6 +456,8 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
                 if solved_here >= WARM_UP_FRAMES {
                     st.model_allocations_min = st.model_allocations_min.min(during);
                     st.model_allocations_max = st.model_allocations_max.max(during);
+                    st.pool_allocations_min = st.pool_allocations_min.min(during_pool);
+                    st.pool_allocations_max = st.pool_allocations_max.max(during_pool);
                 }
             } else {
                 st.not_solved += 1;
@@ -440,27 +470,41 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
         solved_here += 1;
         if solved_here == WARM_UP_FRAMES {
             set_role(Role::Hot);
+            if let Ok(mut st) = emitter.stats.lock() {
+                st.pool_carved_at_warm_up = crate::hot::POOL_CARVED_BYTES.load(Ordering::Relaxed);
+            }
         }
     }
     set_role(Role::Other);
     emitter
 }
 
-fn load_model(choice: &ModelChoice) -> Result<Option<Solver>, AppError> {
+fn load_model(choice: &ModelChoice, view_threads: u8) -> Result<Option<Solver>, AppError> {
+    let to_app = |e: democap_model::ModelError| match e {
+        democap_model::ModelError::Read { .. } => AppError::Input(e.to_string()),
+        _ => AppError::Config(e.to_string()),
+    };
     match choice {
         ModelChoice::Off => Ok(None),
         ModelChoice::File { path, sha256 } => {
             let model = PoseModel::load(path, sha256.as_deref(), Some(democap_model::KEYPOINTS))
-                .map_err(|e| match e {
-                    democap_model::ModelError::Read { .. } => AppError::Input(e.to_string()),
-                    _ => AppError::Config(e.to_string()),
-                })?;
+                .map_err(to_app)?;
             eprintln!(
                 "democap: model {} (sha256 {})",
                 path.display(),
                 &model.sha256()[..16]
             );
-            Ok(Some(Solver::new(model)))
+            let mut solver = Solver::new(model);
+            if view_threads == 2 {
+                // The back view's thread allocates only inside model calls: tag it so.
+                let tag: fn() = || set_role(Role::Model);
+                solver.pair = Some(
+                    democap_model::ViewPair::load(path, democap_model::KEYPOINTS, Some(tag))
+                        .map_err(to_app)?,
+                );
+                eprintln!("democap: the two views run on two threads (democap-view1)");
+            }
+            Ok(Some(solver))
         }
     }
 }
@@ -494,7 +538,23 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let discovery = parse_addr("--discovery", &args.discovery)?;
     let osc = parse_addr("--osc", &args.osc)?;
     let cfg = load_rig(args)?;
-    let mut solver = load_model(&settings.model)?;
+    let mut solver = load_model(&settings.model, args.view_threads)?;
+    if solver.is_some() && settings.model_pool_mib > 0 {
+        match crate::alloc::reserve_model_pool((settings.model_pool_mib as usize) << 20) {
+            Ok(()) => eprintln!(
+                "democap: {} MiB reserved for the model's calls",
+                settings.model_pool_mib
+            ),
+            // A second run in one process (tests) keeps the first run's pool.
+            Err(crate::alloc::PoolError::AlreadyReserved) => {}
+            Err(e) => {
+                return Err(AppError::Config(format!(
+                    "model.pool_mib = {}: {e}; lower it, or 0 for no pool",
+                    settings.model_pool_mib
+                )));
+            }
+        }
+    }
     eprintln!(
         "democap: no D415 support in this build yet (the devices issue adds it); running the \
          simulated rig: {} cameras at {} Hz, seed {}",
@@ -798,11 +858,16 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             let latency_max = st.max_nanos;
             let p50 = percentile_ms(window, 0.5);
             let p99 = percentile_ms(window, 0.99);
+            let processing = &st.processing[..st.len];
+            let (proc_p50, proc_p99) = (
+                percentile_ms(processing, 0.5),
+                percentile_ms(processing, 0.99),
+            );
             let dropped = handoff.counters.dropped_oldest.load(Ordering::Relaxed);
             let emitted_now = st.emitted - last_emitted;
             let model_line = if solve_thread.is_some() {
                 format!(
-                    " out={:.1}/s model={:.2}ms err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
+                    " processing p50={proc_p50:.2}ms p99={proc_p99:.2}ms out={:.1}/s model={:.2}ms err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
                     emitted_now as f64 / span,
                     st.model_nanos as f64 / st.solved.max(1) as f64 / 1e6,
                     st.marker_error_mm_sum / st.error_frames.max(1) as f64,
@@ -894,6 +959,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let report = match emit_stats.lock() {
         Ok(st) => {
             let window = st.latencies[..st.len].to_vec();
+            let processing = st.processing[..st.len].to_vec();
             RunReport {
                 frame_sets: total,
                 emitted: st.emitted,
@@ -912,9 +978,22 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     },
                     st.model_allocations_max,
                 ),
+                model_pool_allocations_per_call: (
+                    if st.pool_allocations_min == u64::MAX {
+                        0
+                    } else {
+                        st.pool_allocations_min
+                    },
+                    st.pool_allocations_max,
+                ),
+                model_pool_carved_bytes: crate::hot::POOL_CARVED_BYTES.load(Ordering::Relaxed),
+                model_pool_carved_bytes_at_warm_up: st.pool_carved_at_warm_up,
                 latency_ms_p50: percentile_ms(&window, 0.5),
                 latency_ms_p99: percentile_ms(&window, 0.99),
                 latency_ms_max: st.max_nanos as f64 / 1e6,
+                processing_ms_p50: percentile_ms(&processing, 0.5),
+                processing_ms_p99: percentile_ms(&processing, 0.99),
+                processing_ms_max: st.processing_max_nanos as f64 / 1e6,
             }
         }
         Err(_) => RunReport {
@@ -923,7 +1002,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         },
     };
     eprintln!(
-        "democap: stopped after {total} frame sets{}: {} sent, {} solved, {} not solved, {} dropped",
+        "democap: stopped after {total} frame sets{}: {} sent, {} solved, {} not solved, {} dropped; \
+         latency trigger->sent p50 {:.2} / p99 {:.2} / max {:.2} ms, last frame->sent p50 {:.2} / p99 {:.2} / max {:.2} ms",
         if stop.load(Ordering::Relaxed) {
             " (signal)"
         } else {
@@ -932,7 +1012,13 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         report.emitted,
         report.solved,
         report.not_solved,
-        report.dropped_oldest
+        report.dropped_oldest,
+        report.latency_ms_p50,
+        report.latency_ms_p99,
+        report.latency_ms_max,
+        report.processing_ms_p50,
+        report.processing_ms_p99,
+        report.processing_ms_max,
     );
     Ok(report)
 }
