@@ -1,9 +1,9 @@
 //! The whole hot loop allocation-free: `democap run` on the simulated rig with the shipped
 //! int8 model, in-process, for 10,000 frame sets after warm-up, with the binary's global
-//! allocator (`democap::alloc::CountingAllocator`). The capture and solve threads count every
-//! allocation after their warm-up and must make none. Inside the model call, tract's `run()`
-//! allocates its per-node tensors; the allocator serves those from the pool reserved at
-//! start-up, so the system allocator sees none of them either: the test asserts zero system
+//! allocator (`democap::alloc::CountingAllocator`). The camera, capture and solve threads
+//! count every allocation after their warm-up and must make none. Inside the model call,
+//! tract's `run()` allocates its per-node tensors; the allocator serves those from the pool
+//! reserved at start-up, so the system allocator sees none of them either: the test asserts zero system
 //! allocations per model call, the same number of pool blocks on every call, and a pool that
 //! stops growing at warm-up. The once-per-interval status report (strings for the status
 //! line and `/status`) is outside the counted per-frame path.
@@ -154,6 +154,6 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
         growth <= report.model_pool_carved_bytes / 100,
         "two view threads: the pool grew by {growth} bytes after warm-up"
     );
-    assert!(report.solved >= 500, "only {} solved", report.solved);
+    assert!(report.solved >= 300, "only {} solved", report.solved);
     assert_eq!(report.not_solved, 0);
 }

@@ -26,6 +26,12 @@ pub struct CameraStatus {
     pub state: String,
     pub observations_per_frame: f64,
     pub failures: u64,
+    /// Frame sets this camera had no frame for by the set's deadline.
+    pub missing_sets: u64,
+    /// Frames that arrived after their set's deadline (dropped).
+    pub late_frames: u64,
+    /// Frames dropped on the camera's thread because the capture thread was behind.
+    pub dropped_frames: u64,
 }
 
 /// What `GET /status` returns.

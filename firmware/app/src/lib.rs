@@ -9,6 +9,7 @@ use std::path::PathBuf;
 
 pub mod alloc;
 pub mod calibrate;
+pub mod capture;
 pub mod config;
 pub mod control;
 pub mod devices;
@@ -40,6 +41,15 @@ pub struct RunArgs {
     /// Stop after this many frame sets (default: run until Ctrl-C / SIGTERM).
     #[arg(long)]
     pub frames: Option<u64>,
+    /// How long after the trigger a frame set waits for its cameras, ms (default: 90 % of
+    /// the frame period). A camera without a frame by then is marked missing in
+    /// that set, which goes on flagged incomplete.
+    #[arg(long)]
+    pub set_deadline_ms: Option<f64>,
+    /// A simulated camera fault, repeatable: `camN:late=MS` (every frame of camera N
+    /// arrives MS ms late) or `camN:stall@K` (camera N stops after K frames).
+    #[arg(long)]
+    pub sim_fault: Vec<String>,
     /// Run as fast as the CPU allows instead of at the camera rate.
     #[arg(long)]
     pub fast: bool,
@@ -85,6 +95,8 @@ impl Default for RunArgs {
             view_threads: 1,
             rig: None,
             frames: None,
+            set_deadline_ms: None,
+            sim_fault: Vec::new(),
             fast: false,
             no_noise: false,
             seed: None,

@@ -24,7 +24,7 @@ struct Cli {
 enum Command {
     /// Run the capture loop (the default). With no cameras attached it runs the built-in
     /// simulated rig.
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// Calibrate the cameras: wave the wand, lay the L-frame on the floor.
     Calibrate(democap::calibrate::CalibrateArgs),
     /// List the cameras on the bus and the board's GPIO lines.

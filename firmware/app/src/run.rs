@@ -16,20 +16,25 @@ use democap_board::MonotonicClock;
 use democap_calib::bump::BumpMonitor;
 use democap_calib::file::CalibrationFile;
 use democap_core::body::{JOINT_COUNT, MARKER_COUNT};
+use democap_core::frame::{CameraModel, DepthFrame, IrFrame};
 use democap_core::osc::{self, MAX_OSC_BYTES};
-use democap_core::pipeline::{CameraOutcome, CloudPipeline, FrameSetStats, PipelineConfig};
+use democap_core::pipeline::{
+    CameraInput, CameraOutcome, CloudPipeline, FrameSetStats, PipelineConfig,
+};
 use democap_core::ports::{Clock, ErrorKind, Trigger};
 use democap_core::sync::{Assignment, FrameGrouper};
 use democap_core::wire::{
     CameraHealth, FLAG_INCOMPLETE, FLAG_SIMULATED, FLAG_SIMULATED_TRUTH, JointSample, MarkerSample,
     PoseFrame,
 };
+use democap_sim::CameraTruth;
 use democap_sim::body::BodyPose;
 use democap_sim::eval::match_cloud;
 use democap_sim::placement::joint_orientations;
 use democap_sim::{NoiseConfig, ProceduralWalk, RigConfig, SimRig};
 use glam::Vec3;
 
+use crate::capture::{CameraThreads, Collected, Fault};
 use crate::config::ModelChoice;
 use crate::control::{CameraStatus, Shared, Status, start_discovery, start_http};
 use crate::hot::{Handoff, Job, Role, Solver, set_role, with_role};
@@ -142,27 +147,44 @@ fn camera_state(c: &CameraOutcome) -> (u8, &'static str, u8) {
 }
 
 /// The frame of a simulated frame set: the simulator's truth as markers and joints.
-fn truth_frame(rig: &SimRig, stats: &FrameSetStats, sequence: u32, frame: &mut PoseFrame) {
+/// The frame's camera health and, without a model, the simulator's truth. `truths` holds
+/// the truth of each camera slot that delivered to this set.
+fn truth_frame(
+    rig: &SimRig,
+    models: &[CameraModel],
+    truths: &[Option<&CameraTruth>],
+    stats: &FrameSetStats,
+    sequence: u32,
+    frame: &mut PoseFrame,
+) {
     *frame = PoseFrame::new(sequence);
-    let truth = rig.cameras[0].truth();
-    let pulse_nanos = truth.mid_exposure_nanos;
-    for (slot, cam) in rig.cameras.iter().enumerate().take(8) {
+    let first = truths.iter().flatten().next().copied();
+    for (slot, m) in models.iter().enumerate().take(8) {
         let (status, _, observations) = camera_state(&stats.cameras[slot]);
-        let offset = cam.truth().mid_exposure_nanos as i64
-            - rig.trigger.pulse_time_nanos(truth.pulse_index) as i64;
+        let offset = match (truths.get(slot).copied().flatten(), first) {
+            (Some(t), Some(f)) => {
+                t.mid_exposure_nanos as i64 - rig.trigger.pulse_time_nanos(f.pulse_index) as i64
+            }
+            _ => 0,
+        };
         let _ = frame.cameras.push(CameraHealth {
-            camera_id: cam.model().id(),
+            camera_id: m.id(),
             status,
             observations,
             exposure_offset_nanos: offset.clamp(i32::MIN as i64, i32::MAX as i64) as i32,
         });
     }
+    let Some(truth) = first else {
+        return;
+    };
     let markers = truth.markers_world_mm;
     for (i, m) in markers.iter().enumerate() {
         let mut mask = 0u8;
-        for cam in &rig.cameras {
-            if cam.truth().drawn[i] {
-                mask |= 1 << cam.model().id();
+        for (slot, t) in truths.iter().enumerate() {
+            if let Some(t) = t
+                && t.drawn[i]
+            {
+                mask |= 1 << models[slot].id();
             }
         }
         let _ = frame.markers.push(MarkerSample {
@@ -173,7 +195,7 @@ fn truth_frame(rig: &SimRig, stats: &FrameSetStats, sequence: u32, frame: &mut P
         });
     }
     let mut pose = BodyPose::default();
-    rig.motion().sample(pulse_nanos, &mut pose);
+    rig.motion().sample(truth.mid_exposure_nanos, &mut pose);
     let mut joints = [Vec3::ZERO; JOINT_COUNT];
     joints.copy_from_slice(pose.joints());
     let q = joint_orientations(&joints, &markers);
@@ -186,6 +208,15 @@ fn truth_frame(rig: &SimRig, stats: &FrameSetStats, sequence: u32, frame: &mut P
             confidence: 255,
         });
     }
+}
+
+/// A camera of the rig contributed nothing usable to the set.
+fn flags_incomplete(stats: &FrameSetStats, cameras: usize) -> bool {
+    stats
+        .cameras
+        .iter()
+        .take(cameras)
+        .any(|c| !matches!(c, CameraOutcome::Detected(_)))
 }
 
 fn percentile_ms(window: &[u64], p: f64) -> f64 {
@@ -293,6 +324,12 @@ pub struct RunReport {
     pub latency_ms_p50: f64,
     pub latency_ms_p99: f64,
     pub latency_ms_max: f64,
+    /// Frame sets sent flagged incomplete (a camera missing, late or failed).
+    pub incomplete_sets: u64,
+    /// Per camera: frame sets it had no frame for by the deadline.
+    pub camera_missing: Vec<u64>,
+    /// Per camera: frames that arrived after their set's deadline (dropped).
+    pub camera_late: Vec<u64>,
     /// Last camera frame received -> packet sent, ms (the last 1,024 frames; max: all).
     pub processing_ms_p50: f64,
     pub processing_ms_p99: f64,
@@ -538,6 +575,22 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let discovery = parse_addr("--discovery", &args.discovery)?;
     let osc = parse_addr("--osc", &args.osc)?;
     let cfg = load_rig(args)?;
+    let faults = args
+        .sim_fault
+        .iter()
+        .map(|f| Fault::parse(f))
+        .collect::<Result<Vec<_>, _>>()?;
+    let set_deadline = match args.set_deadline_ms {
+        None => Duration::from_secs_f64(0.9 / cfg.frame_rate_hz as f64),
+        Some(ms) if ms.is_finite() && ms > 0.0 && ms <= 10_000.0 => {
+            Duration::from_secs_f64(ms / 1e3)
+        }
+        Some(ms) => {
+            return Err(AppError::Config(format!(
+                "--set-deadline-ms {ms}: must be above 0 and at most 10000"
+            )));
+        }
+    };
     let mut solver = load_model(&settings.model, args.view_threads)?;
     if solver.is_some() && settings.model_pool_mib > 0 {
         match crate::alloc::reserve_model_pool((settings.model_pool_mib as usize) << 20) {
@@ -709,6 +762,11 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let mut sync_misses = vec![0u64; models.len()];
     let mut bump_said: Vec<String> = Vec::new();
     let names: Vec<String> = rig.cameras.iter().map(|c| c.name().to_string()).collect();
+    let cams = CameraThreads::start(std::mem::take(&mut rig.cameras), &faults, WARM_UP_FRAMES)?;
+    let mut collected: Vec<Collected> = (0..cams.len()).map(|_| Collected::Missing).collect();
+    let mut late_frames = vec![0u64; cams.len()];
+    let mut missing_frames = vec![0u64; cams.len()];
+    let mut incomplete_sets = 0u64;
     let mut pipe = Box::new(CloudPipeline::new(PipelineConfig::default(), rig.volume));
     let clock = MonotonicClock;
     let start = clock.now_nanos();
@@ -743,34 +801,79 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             .map_err(|e| AppError::Internal(format!("trigger: {e}")))?;
         grouper.pulse(pulse);
         let t0 = Instant::now();
-        for (slot, cam) in rig.cameras.iter_mut().enumerate() {
-            if let Err(e) = cam.render_latest() {
-                eprintln!("democap: camera {}: {e}", cam.model().id());
-                continue;
-            }
-            // Which pulse the camera's own clock says this frame belongs to.
-            if let Ok(f) = cam.frame() {
-                let assigned = grouper.assign(slot, &f.meta);
-                if !matches!(assigned, Assignment::Pulse { index, .. } if index == pulse.index) {
-                    sync_misses[slot] += 1;
-                }
-            }
+        // Assemble this pulse's frame set: each camera's frame of this pulse (by its own
+        // clock), until the deadline; older frames are late and dropped.
+        let deadline = t0 + set_deadline;
+        for (slot, c) in collected.iter_mut().enumerate() {
+            let g = &mut grouper;
+            let misses = &mut sync_misses[slot];
+            *c = cams.collect(
+                slot,
+                deadline,
+                |meta| match g.assign(slot, meta) {
+                    Assignment::Pulse { index, .. } => index == pulse.index,
+                    Assignment::Unmatched => {
+                        *misses += 1;
+                        false
+                    }
+                },
+                &mut late_frames[slot],
+            );
         }
         let frames_nanos = clock.now_nanos();
         let t1 = Instant::now();
-        let stats = pipe.capture_and_process(&mut rig.cameras, &models);
+        let stats = {
+            let mut inputs: heapless::Vec<CameraInput<'_>, 8> = heapless::Vec::new();
+            let mut used = [false; 8];
+            for (slot, c) in collected.iter().enumerate().take(8) {
+                let Collected::Frame(buf) = c else { continue };
+                let size = models[slot].intrinsics().size;
+                let (Ok(ir), Ok(depth)) = (
+                    IrFrame::new(size, &buf.ir),
+                    DepthFrame::new(size, buf.depth_units_mm, &buf.depth),
+                ) else {
+                    continue;
+                };
+                used[slot] = inputs
+                    .push(CameraInput {
+                        camera: &models[slot],
+                        ir,
+                        depth,
+                    })
+                    .is_ok();
+            }
+            let mut stats = pipe.process(&inputs);
+            // Back to camera slots: a camera with nothing for this set is Unavailable.
+            let by_position = stats.cameras;
+            let mut k = 0;
+            for (slot, outcome) in stats.cameras.iter_mut().enumerate() {
+                *outcome = if slot >= models.len() {
+                    CameraOutcome::Absent
+                } else if used[slot] {
+                    k += 1;
+                    by_position[k - 1]
+                } else if matches!(collected[slot], Collected::Frame(_)) {
+                    CameraOutcome::Unavailable(ErrorKind::BadFrame)
+                } else {
+                    CameraOutcome::Unavailable(ErrorKind::Timeout)
+                };
+            }
+            stats
+        };
+        let mut truths: [Option<&CameraTruth>; 8] = [None; 8];
+        for (t, c) in truths.iter_mut().zip(collected.iter()) {
+            if let Collected::Frame(buf) = c {
+                *t = Some(&buf.truth);
+            }
+        }
+        let truths = &truths[..models.len().min(8)];
         let solved_nanos = clock.now_nanos();
         bump.add(pipe.observations().as_slice());
         let t2 = Instant::now();
         // Cameras, stamps and (without a model) the simulator's truth.
-        truth_frame(&rig, &stats, total as u32, &mut frame);
+        truth_frame(&rig, &models, truths, &stats, total as u32, &mut frame);
         let mut flags = FLAG_SIMULATED;
-        if stats
-            .cameras
-            .iter()
-            .take(models.len())
-            .any(|c| !matches!(c, CameraOutcome::Detected(_)))
-        {
+        if flags_incomplete(&stats, models.len()) {
             flags |= FLAG_INCOMPLETE;
         }
         frame.stamps.trigger_nanos = trigger_nanos;
@@ -788,19 +891,32 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             for p in pipe.cloud().points() {
                 let _ = job.cloud.push(*p);
             }
-            job.truth_markers_mm = rig.cameras[0].truth().markers_world_mm;
+            job.has_truth = frame.markers.len() == MARKER_COUNT;
+            for (dst, m) in job.truth_markers_mm.iter_mut().zip(frame.markers.iter()) {
+                *dst = Vec3::from_array(m.position_mm);
+            }
             for (dst, j) in job.truth_joints_mm.iter_mut().zip(frame.joints.iter()) {
                 *dst = Vec3::from_array(j.position_mm);
             }
-            job.has_truth = true;
             job.frame.clone_from(&frame);
             job.frame.markers.clear();
             job.frame.joints.clear();
             handoff.publish(job);
         }
+        let mut observable = [false; MARKER_COUNT];
+        for t in truths.iter().flatten() {
+            for (o, d) in observable.iter_mut().zip(t.drawn.iter()) {
+                *o |= *d;
+            }
+        }
+        let truth_markers = truths
+            .iter()
+            .flatten()
+            .next()
+            .map_or([Vec3::NAN; MARKER_COUNT], |t| t.markers_world_mm);
         let m = match_cloud(
-            &rig.cameras[0].truth().markers_world_mm,
-            &rig.observable(),
+            &truth_markers,
+            &observable,
             pipe.cloud().points(),
             RECOVERY_GATE_MM,
         );
@@ -828,6 +944,15 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         let pipeline_nanos = (t2 - t1).as_nanos() as u64;
         acc.pipeline_nanos += pipeline_nanos;
         acc.pipeline_max_nanos = acc.pipeline_max_nanos.max(pipeline_nanos);
+        if flags_incomplete(&stats, models.len()) {
+            incomplete_sets += 1;
+        }
+        for (slot, c) in collected.iter_mut().enumerate() {
+            match std::mem::replace(c, Collected::Missing) {
+                Collected::Frame(buf) => cams.release(slot, buf),
+                Collected::Missing => missing_frames[slot] += 1,
+            }
+        }
         total += 1;
         if total == WARM_UP_FRAMES {
             set_role(Role::Hot);
@@ -906,6 +1031,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                             observations_per_frame: acc.per_camera_observations[slot] as f64
                                 / acc.frames.max(1) as f64,
                             failures: camera_failures[slot],
+                            missing_sets: missing_frames[slot],
+                            late_frames: late_frames[slot],
+                            dropped_frames: cams.dropped(slot),
                         })
                         .collect(),
                     sync: (0..models.len())
@@ -994,6 +1122,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 processing_ms_p50: percentile_ms(&processing, 0.5),
                 processing_ms_p99: percentile_ms(&processing, 0.99),
                 processing_ms_max: st.processing_max_nanos as f64 / 1e6,
+                incomplete_sets,
+                camera_missing: missing_frames.clone(),
+                camera_late: late_frames.clone(),
             }
         }
         Err(_) => RunReport {

@@ -1,0 +1,98 @@
+//! A stalled camera and a late camera never hold the loop up: each frame set waits for its
+//! cameras until its deadline, then goes on without the ones that have nothing for it,
+//! flagged incomplete with those cameras marked in the frame; a late camera's frames are
+//! dropped as late when they finally arrive, and the other cameras' data still flows.
+
+#![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
+
+use std::net::UdpSocket;
+use std::time::Duration;
+
+use democap::RunArgs;
+use democap_core::wire::{FLAG_INCOMPLETE, decode};
+
+const SETS: u64 = 240;
+
+#[test]
+fn a_stalled_and_a_late_camera_are_marked_and_never_block_the_loop() {
+    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let port = rx.local_addr().unwrap().port();
+    let receiver = std::thread::spawn(move || {
+        let mut buf = [0u8; 2048];
+        let (mut frames, mut incomplete, mut cam2_late, mut cam1_late, mut cam0_ok) =
+            (0u64, 0u64, 0u64, 0u64, 0u64);
+        while let Ok(n) = rx.recv(&mut buf) {
+            let Ok(d) = decode(&buf[..n]) else { continue };
+            frames += 1;
+            if d.flags & FLAG_INCOMPLETE != 0 {
+                incomplete += 1;
+            }
+            let status = |id: u8| d.frame.cameras.iter().find(|c| c.camera_id == id);
+            cam2_late += status(2).is_some_and(|c| c.status == 1) as u64;
+            cam1_late += status(1).is_some_and(|c| c.status == 1) as u64;
+            cam0_ok += status(0).is_some_and(|c| c.status == 0 && c.observations > 0) as u64;
+        }
+        (frames, incomplete, cam2_late, cam1_late, cam0_ok)
+    });
+    let args = RunArgs {
+        frames: Some(SETS),
+        fast: true,
+        model: "off".into(),
+        udp: format!("127.0.0.1:{port}"),
+        http: "off".into(),
+        discovery: "off".into(),
+        set_deadline_ms: Some(30.0),
+        // Camera 2 stops after 40 frames; every frame of camera 1 arrives 60 ms late, after
+        // its set's 30 ms deadline.
+        sim_fault: vec!["cam2:stall@40".into(), "cam1:late=60".into()],
+        status_interval_secs: 60.0,
+        ..RunArgs::default()
+    };
+    let report = democap::run::run_with_report(&args).unwrap();
+    let (frames, incomplete, cam2_late, cam1_late, cam0_ok) = receiver.join().unwrap();
+    println!(
+        "{report:#?}\nreceived {frames}: {incomplete} incomplete, camera 2 late in {cam2_late}, camera 1 in {cam1_late}, camera 0 ok in {cam0_ok}"
+    );
+    // Every set was assembled and sent: the loop did not wait on the stalled camera.
+    assert_eq!(report.frame_sets, SETS);
+    assert_eq!(report.emitted, SETS);
+    assert!(frames >= SETS * 9 / 10, "received {frames} of {SETS}");
+    // Camera 2: missing from every set after its stall.
+    assert!(report.camera_missing[2] >= SETS - 40 - 5, "{report:?}");
+    assert!(cam2_late >= (SETS - 45) * 9 / 10);
+    // Camera 1: never in time, and its frames counted late when they come.
+    assert!(report.camera_missing[1] >= SETS * 9 / 10, "{report:?}");
+    // It sleeps through pulses while late, so about one frame in two reaches the host.
+    assert!(report.camera_late[1] >= SETS / 3, "{report:?}");
+    assert!(cam1_late >= SETS * 8 / 10);
+    // The healthy cameras still deliver, and the sets carry their data.
+    assert!(report.camera_missing[0] < SETS / 4, "{report:?}");
+    assert!(cam0_ok >= SETS / 2);
+    assert!(report.incomplete_sets >= SETS * 9 / 10);
+    assert!(incomplete >= frames * 9 / 10);
+}
+
+#[test]
+fn a_bad_fault_or_deadline_is_refused_by_name() {
+    for (fault, deadline, says) in [
+        ("cam9:stall@3", None, "camera 9 does not exist"),
+        ("cam1:late=abc", None, "late= takes milliseconds"),
+        ("camera1:stall@3", None, "cam0, cam1"),
+        ("cam1:stall@3", Some(-1.0), "--set-deadline-ms"),
+    ] {
+        let args = RunArgs {
+            frames: Some(3),
+            model: "off".into(),
+            udp: "off".into(),
+            http: "off".into(),
+            discovery: "off".into(),
+            sim_fault: vec![fault.into()],
+            set_deadline_ms: deadline,
+            ..RunArgs::default()
+        };
+        let e = democap::run::run_with_report(&args).unwrap_err();
+        assert!(e.to_string().contains(says), "{fault}: {e}");
+        assert_eq!(e.exit_code(), 78, "{fault}");
+    }
+}
