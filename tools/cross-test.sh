@@ -28,5 +28,9 @@ fi
 # check (tract's aarch64 NEON kernels against onnxruntime's x86 outputs on the fixtures)
 # and the in-process loop tests cover the aarch64 side.
 skip+=(--skip ten_thousand_frame_sets_with_the_model)
+# The camera-fault test times frame sets against a 30 ms deadline with the simulated cameras
+# rendering on their threads; under emulation they render too slowly for any deadline that
+# short. It runs natively in tools/test.sh.
+skip+=(--skip a_stalled_and_a_late_camera)
 echo "== aarch64: build and test under qemu-aarch64"
 cargo test --locked --workspace --target aarch64-unknown-linux-gnu -- "${skip[@]}"

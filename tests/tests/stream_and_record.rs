@@ -28,6 +28,9 @@ fn box_to_receiver_to_four_formats_and_back() {
             status_interval_secs: 10.0,
             // The stream and export path with the simulator's truth (exact, flagged).
             model: "off".into(),
+            // Every set complete even where the simulated cameras render slowly (qemu):
+            // this tests the stream, not the deadline (tests/tests/camera_faults.rs does).
+            set_deadline_ms: Some(2000.0),
             ..RunArgs::default()
         })
     });

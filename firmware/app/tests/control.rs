@@ -68,6 +68,9 @@ fn status_recording_errors_and_discovery() {
             record_dir: dir,
             // The stream and export path with the simulator's truth (exact, flagged).
             model: "off".into(),
+            // Every set complete even where the simulated cameras render slowly (qemu):
+            // this tests the stream, not the deadline (tests/tests/camera_faults.rs does).
+            set_deadline_ms: Some(2000.0),
             ..RunArgs::default()
         })
     });
@@ -176,6 +179,9 @@ fn osc_bundles_carry_every_joint() {
             osc: format!("127.0.0.1:{port}"),
             // The stream and export path with the simulator's truth (exact, flagged).
             model: "off".into(),
+            // Every set complete even where the simulated cameras render slowly (qemu):
+            // this tests the stream, not the deadline (tests/tests/camera_faults.rs does).
+            set_deadline_ms: Some(2000.0),
             ..RunArgs::default()
         })
     });
