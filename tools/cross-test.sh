@@ -30,7 +30,8 @@ fi
 skip+=(--skip ten_thousand_frame_sets_with_the_model)
 # The camera-fault test times frame sets against a 30 ms deadline with the simulated cameras
 # rendering on their threads; under emulation they render too slowly for any deadline that
-# short. It runs natively in tools/test.sh.
-skip+=(--skip a_stalled_and_a_late_camera)
+# short, and the failing-model test runs the int8 model at the real 30 Hz. Both run natively
+# in tools/test.sh.
+skip+=(--skip a_stalled_and_a_late_camera --skip a_failing_model_call)
 echo "== aarch64: build and test under qemu-aarch64"
 cargo test --locked --workspace --target aarch64-unknown-linux-gnu -- "${skip[@]}"

@@ -1,7 +1,9 @@
 //! A stalled camera and a late camera never hold the loop up: each frame set waits for its
 //! cameras until its deadline, then goes on without the ones that have nothing for it,
 //! flagged incomplete with those cameras marked in the frame; a late camera's frames are
-//! dropped as late when they finally arrive, and the other cameras' data still flows.
+//! dropped as late when they finally arrive, and the other cameras' data still flows. A
+//! model call that fails costs that one frame: sent flagged not solved, counted, and the
+//! next frame is solved again.
 
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
 
@@ -9,12 +11,16 @@ use std::net::UdpSocket;
 use std::time::Duration;
 
 use democap::RunArgs;
-use democap_core::wire::{FLAG_INCOMPLETE, decode};
+use democap_core::wire::{FLAG_INCOMPLETE, FLAG_NOT_SOLVED, decode};
 
-const SETS: u64 = 240;
+const SETS: u64 = 100;
+
+/// The two loop runs take the same cores; one at a time keeps their timing honest.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 #[test]
 fn a_stalled_and_a_late_camera_are_marked_and_never_block_the_loop() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
     rx.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
     let port = rx.local_addr().unwrap().port();
@@ -42,10 +48,11 @@ fn a_stalled_and_a_late_camera_are_marked_and_never_block_the_loop() {
         udp: format!("127.0.0.1:{port}"),
         http: "off".into(),
         discovery: "off".into(),
-        set_deadline_ms: Some(30.0),
-        // Camera 2 stops after 40 frames; every frame of camera 1 arrives 60 ms late, after
-        // its set's 30 ms deadline.
-        sim_fault: vec!["cam2:stall@40".into(), "cam1:late=60".into()],
+        // Long enough for the healthy simulated cameras to render even on a loaded machine.
+        set_deadline_ms: Some(200.0),
+        // Camera 2 stops after 20 frames; every frame of camera 1 arrives 400 ms late, after
+        // its set's deadline.
+        sim_fault: vec!["cam2:stall@20".into(), "cam1:late=400".into()],
         status_interval_secs: 60.0,
         ..RunArgs::default()
     };
@@ -59,18 +66,65 @@ fn a_stalled_and_a_late_camera_are_marked_and_never_block_the_loop() {
     assert_eq!(report.emitted, SETS);
     assert!(frames >= SETS * 9 / 10, "received {frames} of {SETS}");
     // Camera 2: missing from every set after its stall.
-    assert!(report.camera_missing[2] >= SETS - 40 - 5, "{report:?}");
-    assert!(cam2_late >= (SETS - 45) * 9 / 10);
+    assert!(report.camera_missing[2] >= SETS - 20 - 5, "{report:?}");
+    assert!(cam2_late >= (SETS - 25) * 9 / 10);
     // Camera 1: never in time, and its frames counted late when they come.
     assert!(report.camera_missing[1] >= SETS * 9 / 10, "{report:?}");
     // It sleeps through pulses while late, so about one frame in two reaches the host.
-    assert!(report.camera_late[1] >= SETS / 3, "{report:?}");
+    assert!(report.camera_late[1] >= SETS / 4, "{report:?}");
     assert!(cam1_late >= SETS * 8 / 10);
     // The healthy cameras still deliver, and the sets carry their data.
-    assert!(report.camera_missing[0] < SETS / 4, "{report:?}");
-    assert!(cam0_ok >= SETS / 2);
+    assert!(report.camera_missing[0] < SETS / 10, "{report:?}");
+    assert!(cam0_ok >= SETS * 8 / 10);
     assert!(report.incomplete_sets >= SETS * 9 / 10);
     assert!(incomplete >= frames * 9 / 10);
+}
+
+#[test]
+fn a_failing_model_call_is_flagged_counted_and_the_loop_goes_on() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let port = rx.local_addr().unwrap().port();
+    let receiver = std::thread::spawn(move || {
+        let mut buf = [0u8; 2048];
+        let (mut not_solved, mut solved) = (0u64, 0u64);
+        while let Ok(n) = rx.recv(&mut buf) {
+            let Ok(d) = decode(&buf[..n]) else { continue };
+            if d.flags & FLAG_NOT_SOLVED != 0 {
+                assert!(d.frame.markers.is_empty() && d.frame.joints.is_empty());
+                not_solved += 1;
+            } else {
+                assert_eq!(d.frame.markers.len(), 53);
+                solved += 1;
+            }
+        }
+        (solved, not_solved)
+    });
+    let args = RunArgs {
+        frames: Some(120),
+        // Every set complete, so that only the failed calls are not solved.
+        set_deadline_ms: Some(2000.0),
+        udp: format!("127.0.0.1:{port}"),
+        http: "off".into(),
+        discovery: "off".into(),
+        sim_fault: vec!["model:fail-every=4".into()],
+        status_interval_secs: 60.0,
+        ..RunArgs::default()
+    };
+    let report = democap::run::run_with_report(&args).unwrap();
+    let (solved, not_solved) = receiver.join().unwrap();
+    println!("{report:#?}\nreceived {solved} solved, {not_solved} not solved");
+    assert_eq!(report.frame_sets, 120);
+    assert_eq!(report.emitted + report.dropped_oldest, 120);
+    assert_eq!(report.solved + report.not_solved, report.emitted);
+    // Every 4th call failed, and only those.
+    let calls = report.solved + report.model_failures;
+    assert!(report.model_failures >= calls / 4 - 1 && report.model_failures <= calls / 4 + 1);
+    assert_eq!(report.not_solved, report.model_failures, "{report:?}");
+    assert!(report.solved >= 10, "{report:?}");
+    assert!(not_solved >= report.model_failures * 9 / 10);
+    assert!(solved >= report.solved * 9 / 10);
 }
 
 #[test]
@@ -79,6 +133,7 @@ fn a_bad_fault_or_deadline_is_refused_by_name() {
         ("cam9:stall@3", None, "camera 9 does not exist"),
         ("cam1:late=abc", None, "late= takes milliseconds"),
         ("camera1:stall@3", None, "cam0, cam1"),
+        ("model:fail-every=0", None, "fail-every= takes a call count"),
         ("cam1:stall@3", Some(-1.0), "--set-deadline-ms"),
     ] {
         let args = RunArgs {

@@ -61,6 +61,8 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
         http: "off".into(),
         discovery: "off".into(),
         status_interval_secs: 5.0,
+        // Sets complete even on a loaded machine (the deadline path is camera_faults.rs's).
+        set_deadline_ms: Some(2000.0),
         ..RunArgs::default()
     };
     let before_hot = HOT_ALLOCATIONS.load(Ordering::Relaxed);

@@ -12,7 +12,8 @@
 //!
 //! The simulated rig can be given faults to exercise this (`--sim-fault`):
 //! `camN:late=MS` delays every frame of camera N by MS milliseconds, `camN:stall@K` stops
-//! camera N after K frames.
+//! camera N after K frames, and `model:fail-every=K` makes every K-th model call fail (the
+//! solve thread flags that frame `FLAG_NOT_SOLVED`, counts it and goes on).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -47,17 +48,27 @@ pub enum Fault {
     Late { slot: usize, delay: Duration },
     /// The camera delivers this many frames, then nothing.
     Stall { slot: usize, after_frames: u64 },
+    /// Every `every`-th model call fails.
+    ModelFail { every: u64 },
 }
 
 impl Fault {
-    /// `camN:late=MS` or `camN:stall@K`.
+    /// `camN:late=MS`, `camN:stall@K` or `model:fail-every=K`.
     pub fn parse(text: &str) -> Result<Self, AppError> {
         let bad = |why: &str| {
             AppError::Config(format!(
-                "--sim-fault {text:?}: {why} (expected camN:late=MS or camN:stall@FRAMES)"
+                "--sim-fault {text:?}: {why} (expected camN:late=MS, camN:stall@FRAMES or model:fail-every=K)"
             ))
         };
         let (cam, what) = text.split_once(':').ok_or_else(|| bad("no ':'"))?;
+        if cam == "model" {
+            let every = what
+                .strip_prefix("fail-every=")
+                .and_then(|k| k.parse().ok())
+                .filter(|k: &u64| *k >= 1)
+                .ok_or_else(|| bad("fail-every= takes a call count of at least 1"))?;
+            return Ok(Self::ModelFail { every });
+        }
         let slot: usize = cam
             .strip_prefix("cam")
             .and_then(|n| n.parse().ok())
@@ -80,9 +91,10 @@ impl Fault {
         }
     }
 
-    fn slot(&self) -> usize {
+    fn slot(&self) -> Option<usize> {
         match self {
-            Self::Late { slot, .. } | Self::Stall { slot, .. } => *slot,
+            Self::Late { slot, .. } | Self::Stall { slot, .. } => Some(*slot),
+            Self::ModelFail { .. } => None,
         }
     }
 }
@@ -120,10 +132,13 @@ impl CameraThreads {
         faults: &[Fault],
         warm_up_frames: u64,
     ) -> Result<Self, AppError> {
-        if let Some(f) = faults.iter().find(|f| f.slot() >= cameras.len()) {
+        if let Some(slot) = faults
+            .iter()
+            .filter_map(Fault::slot)
+            .find(|s| *s >= cameras.len())
+        {
             return Err(AppError::Config(format!(
-                "--sim-fault: camera {} does not exist (the rig has {})",
-                f.slot(),
+                "--sim-fault: camera {slot} does not exist (the rig has {})",
                 cameras.len()
             )));
         }

@@ -181,6 +181,9 @@ pub struct Solver {
     /// The model's two view branches on two threads, when configured: runs instead of
     /// `model` (same results, `model/tests/tract_check.rs`).
     pub pair: Option<ViewPair>,
+    /// A simulated fault: every this-many-th call fails (`--sim-fault model:fail-every=K`).
+    pub fail_every: Option<u64>,
+    calls: u64,
     keypoints: [[f32; 3]; KEYPOINT_COUNT],
     confidence: [f32; KEYPOINT_COUNT],
     markers: [Vec3; MARKER_COUNT],
@@ -192,6 +195,8 @@ impl Solver {
         Self {
             model,
             pair: None,
+            fail_every: None,
+            calls: 0,
             keypoints: [[0.0; 3]; KEYPOINT_COUNT],
             confidence: [0.0; KEYPOINT_COUNT],
             markers: [Vec3::ZERO; MARKER_COUNT],
@@ -202,6 +207,16 @@ impl Solver {
     /// Runs the model on the job's views and fills the job's frame with labelled markers and
     /// joints (world mm, orientations, confidences 0..255).
     pub fn solve(&mut self, job: &mut Job) -> Result<(), ModelError> {
+        self.calls += 1;
+        if self
+            .fail_every
+            .is_some_and(|k| self.calls.is_multiple_of(k))
+        {
+            return Err(ModelError::Run {
+                path: std::path::PathBuf::from("(simulated fault)"),
+                detail: "model:fail-every".into(),
+            });
+        }
         set_role(Role::Model);
         let r = match &mut self.pair {
             Some(pair) => pair.infer(&job.views, &mut self.keypoints, &mut self.confidence),

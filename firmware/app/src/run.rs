@@ -592,6 +592,12 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         }
     };
     let mut solver = load_model(&settings.model, args.view_threads)?;
+    if let Some(s) = solver.as_mut() {
+        s.fail_every = faults.iter().find_map(|f| match f {
+            Fault::ModelFail { every } => Some(*every),
+            _ => None,
+        });
+    }
     if solver.is_some() && settings.model_pool_mib > 0 {
         match crate::alloc::reserve_model_pool((settings.model_pool_mib as usize) << 20) {
             Ok(()) => eprintln!(
