@@ -137,6 +137,54 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     s
 }
 
+/// Reads an ONNX model, checks its SHA-256 when one is expected, and parses it: the model
+/// and the file's SHA-256.
+pub(crate) fn read_model(
+    path: &Path,
+    expected_sha256: Option<&str>,
+) -> Result<(InferenceModel, String), ModelError> {
+    let bytes = std::fs::read(path).map_err(|source| ModelError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    let sha256 = sha256_hex(&bytes);
+    if let Some(expected) = expected_sha256
+        && !expected.eq_ignore_ascii_case(&sha256)
+    {
+        return Err(ModelError::Checksum {
+            path: path.to_owned(),
+            expected: expected.to_owned(),
+            actual: sha256,
+        });
+    }
+    let inference = tract_onnx::onnx()
+        .model_for_read(&mut std::io::Cursor::new(&bytes))
+        .map_err(|e| ModelError::Load {
+            path: path.to_owned(),
+            detail: format!("{e:#}"),
+        })?;
+    Ok((inference, sha256))
+}
+
+/// Optimizes a checked model once and spawns its one state.
+pub(crate) fn runnable(
+    typed: TypedModel,
+    path: &Path,
+) -> Result<(Arc<TypedSimplePlan>, TypedSimpleState), ModelError> {
+    let load = |detail: String| ModelError::Load {
+        path: path.to_owned(),
+        detail,
+    };
+    let plan = typed
+        .into_optimized()
+        .and_then(|m| m.into_runnable())
+        .map_err(|e| load(format!("optimizing: {e:#}")))?;
+    let state = plan
+        .spawn()
+        .map_err(|e| load(format!("spawning a state: {e:#}")))?;
+    Ok((plan, state))
+}
+
 impl PoseModel {
     /// Loads, checks and warms up the model at `path`. `expected_sha256` (hex) is verified when
     /// given; `keypoints` is the number of keypoints the caller expects (72 for markers-to-pose;
@@ -146,20 +194,7 @@ impl PoseModel {
         expected_sha256: Option<&str>,
         keypoints: Option<usize>,
     ) -> Result<Self, ModelError> {
-        let bytes = std::fs::read(path).map_err(|source| ModelError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        let sha256 = sha256_hex(&bytes);
-        if let Some(expected) = expected_sha256
-            && !expected.eq_ignore_ascii_case(&sha256)
-        {
-            return Err(ModelError::Checksum {
-                path: path.to_owned(),
-                expected: expected.to_owned(),
-                actual: sha256,
-            });
-        }
+        let (inference, sha256) = read_model(path, expected_sha256)?;
         let load = |detail: String| ModelError::Load {
             path: path.to_owned(),
             detail,
@@ -168,10 +203,6 @@ impl PoseModel {
             path: path.to_owned(),
             detail,
         };
-        let mut reader = std::io::Cursor::new(&bytes);
-        let inference = tract_onnx::onnx()
-            .model_for_read(&mut reader)
-            .map_err(|e| load(format!("{e:#}")))?;
         if inference.inputs.len() != 1 {
             return Err(shape(format!(
                 "{} inputs, expected 1 (views)",
@@ -206,13 +237,7 @@ impl PoseModel {
                 )));
             }
         }
-        let plan = typed
-            .into_optimized()
-            .and_then(|m| m.into_runnable())
-            .map_err(|e| load(format!("optimizing: {e:#}")))?;
-        let state = plan
-            .spawn()
-            .map_err(|e| load(format!("spawning a state: {e:#}")))?;
+        let (plan, state) = runnable(typed, path)?;
         let input = Tensor::zero::<f32>(&[2, 1, VIEW_SIZE, VIEW_SIZE])
             .map_err(|e| load(format!("{e:#}")))?;
         let mut model = Self {

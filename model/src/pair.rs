@@ -16,7 +16,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use democap_core::render::VIEW_SIZE;
 use tract_onnx::prelude::*;
 
-use crate::{ModelError, sha256_hex};
+use crate::{ModelError, read_model, runnable};
 
 /// Floats in one view.
 pub const VIEW_LEN: usize = VIEW_SIZE * VIEW_SIZE;
@@ -35,20 +35,7 @@ impl Branch {
         expected_sha256: Option<&str>,
         keypoints: usize,
     ) -> Result<Self, ModelError> {
-        let bytes = std::fs::read(path).map_err(|source| ModelError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        let sha256 = sha256_hex(&bytes);
-        if let Some(expected) = expected_sha256
-            && !expected.eq_ignore_ascii_case(&sha256)
-        {
-            return Err(ModelError::Checksum {
-                path: path.to_owned(),
-                expected: expected.to_owned(),
-                actual: sha256,
-            });
-        }
+        let (inference, _sha256) = read_model(path, expected_sha256)?;
         let load = |detail: String| ModelError::Load {
             path: path.to_owned(),
             detail,
@@ -57,9 +44,6 @@ impl Branch {
             path: path.to_owned(),
             detail,
         };
-        let inference = tract_onnx::onnx()
-            .model_for_read(&mut std::io::Cursor::new(&bytes))
-            .map_err(|e| load(format!("{e:#}")))?;
         if inference.inputs.len() != 1 || inference.outputs.len() != 4 {
             return Err(shape(format!(
                 "{} inputs and {} outputs, a view branch has 1 (view) and 4 (x, y, z, confidence)",
@@ -83,13 +67,7 @@ impl Branch {
                 )));
             }
         }
-        let plan = typed
-            .into_optimized()
-            .and_then(|m| m.into_runnable())
-            .map_err(|e| load(format!("optimizing: {e:#}")))?;
-        let state = plan
-            .spawn()
-            .map_err(|e| load(format!("spawning a state: {e:#}")))?;
+        let (_plan, state) = runnable(typed, path)?;
         let input = Tensor::zero::<f32>(&[1, 1, VIEW_SIZE, VIEW_SIZE])
             .map_err(|e| load(format!("{e:#}")))?;
         Ok(Self {

@@ -8,38 +8,49 @@
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
 
 use std::net::UdpSocket;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::Duration;
 
 use democap::RunArgs;
-use democap_core::wire::{FLAG_INCOMPLETE, FLAG_NOT_SOLVED, decode};
+use democap_core::wire::{Datagram, FLAG_INCOMPLETE, FLAG_NOT_SOLVED, decode};
 
 const SETS: u64 = 100;
 
 /// The two loop runs take the same cores; one at a time keeps their timing honest.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-#[test]
-fn a_stalled_and_a_late_camera_are_marked_and_never_block_the_loop() {
-    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+/// A UDP port on localhost and a thread that decodes every datagram to it with `on_frame`
+/// until the stream stops for 5 s.
+fn receive(mut on_frame: impl FnMut(Datagram) + Send + 'static) -> (u16, JoinHandle<()>) {
     let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
     rx.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
     let port = rx.local_addr().unwrap().port();
-    let receiver = std::thread::spawn(move || {
+    let thread = std::thread::spawn(move || {
         let mut buf = [0u8; 2048];
-        let (mut frames, mut incomplete, mut cam2_late, mut cam1_late, mut cam0_ok) =
-            (0u64, 0u64, 0u64, 0u64, 0u64);
         while let Ok(n) = rx.recv(&mut buf) {
-            let Ok(d) = decode(&buf[..n]) else { continue };
-            frames += 1;
-            if d.flags & FLAG_INCOMPLETE != 0 {
-                incomplete += 1;
+            if let Ok(d) = decode(&buf[..n]) {
+                on_frame(d);
             }
-            let status = |id: u8| d.frame.cameras.iter().find(|c| c.camera_id == id);
-            cam2_late += status(2).is_some_and(|c| c.status == 1) as u64;
-            cam1_late += status(1).is_some_and(|c| c.status == 1) as u64;
-            cam0_ok += status(0).is_some_and(|c| c.status == 0 && c.observations > 0) as u64;
         }
-        (frames, incomplete, cam2_late, cam1_late, cam0_ok)
+    });
+    (port, thread)
+}
+
+#[test]
+fn a_stalled_and_a_late_camera_are_marked_and_never_block_the_loop() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // frames, incomplete, camera 2 late, camera 1 late, camera 0 ok
+    let counts = Arc::new(Mutex::new([0u64; 5]));
+    let c = counts.clone();
+    let (port, receiver) = receive(move |d| {
+        let status = |id: u8| d.frame.cameras.iter().find(|c| c.camera_id == id);
+        let mut n = c.lock().unwrap();
+        n[0] += 1;
+        n[1] += (d.flags & FLAG_INCOMPLETE != 0) as u64;
+        n[2] += status(2).is_some_and(|c| c.status == 1) as u64;
+        n[3] += status(1).is_some_and(|c| c.status == 1) as u64;
+        n[4] += status(0).is_some_and(|c| c.status == 0 && c.observations > 0) as u64;
     });
     let args = RunArgs {
         frames: Some(SETS),
@@ -57,7 +68,8 @@ fn a_stalled_and_a_late_camera_are_marked_and_never_block_the_loop() {
         ..RunArgs::default()
     };
     let report = democap::run::run_with_report(&args).unwrap();
-    let (frames, incomplete, cam2_late, cam1_late, cam0_ok) = receiver.join().unwrap();
+    receiver.join().unwrap();
+    let [frames, incomplete, cam2_late, cam1_late, cam0_ok] = *counts.lock().unwrap();
     println!(
         "{report:#?}\nreceived {frames}: {incomplete} incomplete, camera 2 late in {cam2_late}, camera 1 in {cam1_late}, camera 0 ok in {cam0_ok}"
     );
@@ -83,23 +95,18 @@ fn a_stalled_and_a_late_camera_are_marked_and_never_block_the_loop() {
 #[test]
 fn a_failing_model_call_is_flagged_counted_and_the_loop_goes_on() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
-    rx.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-    let port = rx.local_addr().unwrap().port();
-    let receiver = std::thread::spawn(move || {
-        let mut buf = [0u8; 2048];
-        let (mut not_solved, mut solved) = (0u64, 0u64);
-        while let Ok(n) = rx.recv(&mut buf) {
-            let Ok(d) = decode(&buf[..n]) else { continue };
-            if d.flags & FLAG_NOT_SOLVED != 0 {
-                assert!(d.frame.markers.is_empty() && d.frame.joints.is_empty());
-                not_solved += 1;
-            } else {
-                assert_eq!(d.frame.markers.len(), 53);
-                solved += 1;
-            }
+    // solved, not solved
+    let counts = Arc::new(Mutex::new([0u64; 2]));
+    let c = counts.clone();
+    let (port, receiver) = receive(move |d| {
+        let mut n = c.lock().unwrap();
+        if d.flags & FLAG_NOT_SOLVED != 0 {
+            assert!(d.frame.markers.is_empty() && d.frame.joints.is_empty());
+            n[1] += 1;
+        } else {
+            assert_eq!(d.frame.markers.len(), 53);
+            n[0] += 1;
         }
-        (solved, not_solved)
     });
     let args = RunArgs {
         frames: Some(120),
@@ -113,7 +120,8 @@ fn a_failing_model_call_is_flagged_counted_and_the_loop_goes_on() {
         ..RunArgs::default()
     };
     let report = democap::run::run_with_report(&args).unwrap();
-    let (solved, not_solved) = receiver.join().unwrap();
+    receiver.join().unwrap();
+    let [solved, not_solved] = *counts.lock().unwrap();
     println!("{report:#?}\nreceived {solved} solved, {not_solved} not solved");
     assert_eq!(report.frame_sets, 120);
     assert_eq!(report.emitted + report.dropped_oldest, 120);

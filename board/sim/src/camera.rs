@@ -163,13 +163,7 @@ impl SimCamera {
             ir: vec![0; n],
             depth: vec![0; n],
             truth: CameraTruth::default(),
-            meta: FrameMeta {
-                camera_id: 0,
-                frame_counter: 0,
-                mid_exposure_device_micros: 0,
-                arrival_nanos: 0,
-                exposure_micros: 0,
-            },
+            meta: FrameMeta::default(),
             poses: [BodyPose::default(); 3],
             markers: [[MarkerState::default(); MARKER_COUNT]; 3],
             capsules: [Capsule {

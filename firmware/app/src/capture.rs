@@ -150,13 +150,7 @@ impl CameraThreads {
             let pixels = cam.model().intrinsics().size.pixel_count();
             let handoff = Arc::new(Handoff::new(CAMERA_BUFFERS, || {
                 Box::new(CameraBuf {
-                    meta: FrameMeta {
-                        camera_id: 0,
-                        frame_counter: 0,
-                        mid_exposure_device_micros: 0,
-                        arrival_nanos: 0,
-                        exposure_micros: 0,
-                    },
+                    meta: FrameMeta::default(),
                     ir: vec![0; pixels],
                     depth: vec![0; pixels],
                     depth_units_mm: 1.0,

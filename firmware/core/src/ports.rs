@@ -51,7 +51,7 @@ pub trait Trigger {
 }
 
 /// Per-frame metadata a camera reports (the D4XX metadata on a real D415).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FrameMeta {
     pub camera_id: u8,
     /// The camera's hardware frame counter (does not reset together across cameras).
