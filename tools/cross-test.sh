@@ -21,7 +21,8 @@ skip=()
 if [ ! -e /proc/sys/fs/binfmt_misc/qemu-aarch64 ]; then
     # These spawn target/aarch64-.../democap as a child process.
     skip=(--skip run_on_the_simulated_rig --skip a_bad_rig_file --skip calibrate_then_run
-          --skip devices_with_none_present --skip a_config_file_with_an_unknown_key)
+          --skip devices_with_none_present --skip a_config_file_with_an_unknown_key
+          --skip under_systemd_it_says_ready)
 fi
 # The whole-loop allocation proof runs 10,000 frame sets with the model: minutes natively,
 # hours under emulation. It runs natively in tools/test.sh; here the model crate's tract

@@ -16,7 +16,7 @@ rustup component list --installed | grep -q '^rustfmt' || rustup component add r
 if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
-if ! .venv/bin/python -c 'import numpy, ezc3d, bvh, cv2' 2>/dev/null; then
+if ! .venv/bin/python -c 'import numpy, ezc3d, bvh, cv2, oelint_adv' 2>/dev/null; then
     .venv/bin/python -m pip install --quiet --disable-pip-version-check \
         -r tools/python/requirements.txt
 fi

@@ -11,6 +11,8 @@ echo "== the core builds for a bare target (no_std, no alloc)"
 cargo build -p democap-core --target thumbv7em-none-eabihf --locked
 echo "== crate map"
 tools/check-deps.sh
+echo "== Yocto layer: crates list current, oelint-adv clean"
+tools/lint-yocto.sh
 echo "== Python: NumPy reference against the golden vectors, a dataset split read by NumPy,"
 echo "   the NumPy/OpenCV reference pipeline against the firmware on recorded frames"
 cargo run --locked -q -p democap-tools --bin democap-dataset -- \

@@ -15,6 +15,7 @@ pub mod d415;
 pub mod gpio;
 pub mod profile;
 pub mod realtime;
+pub mod systemd;
 pub mod usb;
 
 use democap_core::ports::Clock;

@@ -40,6 +40,7 @@ use crate::control::{CameraStatus, Shared, Status, start_discovery, start_http};
 use crate::hot::{Handoff, Job, Role, Solver, set_role, with_role};
 use crate::output::{PoseSender, Recorder, encode_frame};
 use crate::{AppError, RunArgs};
+use democap_board::systemd::Notifier;
 use democap_core::wire::FLAG_NOT_SOLVED;
 use democap_model::PoseModel;
 use std::sync::Mutex;
@@ -790,6 +791,13 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let mut total = 0u64;
     let mut last_emitted = 0u64;
     let mut last_dropped = 0u64;
+    // systemd (Type=notify): READY=1 once the loop runs, WATCHDOG=1 from the loop.
+    let notifier = Notifier::from_env().unwrap_or_else(|e| {
+        eprintln!("democap: cannot reach systemd's notification socket ({e}); not notifying");
+        Notifier::none()
+    });
+    let watchdog_every = notifier.watchdog_interval();
+    let mut next_watchdog = Instant::now();
     while !stop.load(Ordering::Relaxed) && args.frames.is_none_or(|n| total < n) {
         if !args.fast {
             let deadline = wall + period.mul_f64(total as f64);
@@ -960,6 +968,18 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             }
         }
         total += 1;
+        if total == 1 && notifier.is_active() {
+            let _ = notifier.notify(b"READY=1");
+            let status = format!("STATUS=streaming: {source}, {} cameras", models.len());
+            let _ = notifier.notify(status.as_bytes());
+            eprintln!("democap: told systemd the loop runs (READY=1)");
+        }
+        if let Some(every) = watchdog_every
+            && Instant::now() >= next_watchdog
+        {
+            let _ = notifier.notify(b"WATCHDOG=1");
+            next_watchdog += every;
+        }
         if total == WARM_UP_FRAMES {
             set_role(Role::Hot);
         }
@@ -1080,6 +1100,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         }
     }
     set_role(Role::Other);
+    let _ = notifier.notify(b"STOPPING=1");
     handoff.close();
     let emitter = match solve_thread {
         Some(t) => t

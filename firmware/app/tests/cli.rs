@@ -221,3 +221,71 @@ fn a_config_file_with_an_unknown_key_or_a_bad_model_is_refused_by_name() {
     assert!(stderr.contains("seed 3"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn under_systemd_it_says_ready_feeds_the_watchdog_and_says_stopping() {
+    use std::os::unix::net::UnixDatagram;
+    let dir = std::env::temp_dir().join(format!("democap-sd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("notify");
+    let _ = std::fs::remove_file(&path);
+    let rx = UnixDatagram::bind(&path).unwrap();
+    rx.set_read_timeout(Some(std::time::Duration::from_secs(30)))
+        .unwrap();
+    // Read as systemd does, while the box runs (a datagram socket queues only a few).
+    let reader = std::thread::spawn(move || {
+        let mut said = Vec::new();
+        let mut buf = [0u8; 512];
+        while let Ok(n) = rx.recv(&mut buf) {
+            let m = String::from_utf8_lossy(&buf[..n]).into_owned();
+            let last = m == "STOPPING=1";
+            said.push(m);
+            if last {
+                break;
+            }
+        }
+        said
+    });
+    let out = democap()
+        .args([
+            "run",
+            "--frames",
+            "90",
+            "--model",
+            "off",
+            "--udp",
+            "off",
+            "--http",
+            "off",
+            "--discovery",
+            "off",
+        ])
+        .env("NOTIFY_SOCKET", &path)
+        // A 0.4 s watchdog: WATCHDOG=1 every 0.2 s over the 3 s run.
+        .env("WATCHDOG_USEC", "400000")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let said = reader.join().unwrap();
+    assert_eq!(
+        said.first().map(String::as_str),
+        Some("READY=1"),
+        "{said:?}"
+    );
+    assert!(
+        said.iter().any(|m| m.starts_with("STATUS=streaming")),
+        "{said:?}"
+    );
+    let pings = said.iter().filter(|m| *m == "WATCHDOG=1").count();
+    assert!(pings >= 5, "{pings} watchdog pings in a 3 s run: {said:?}");
+    assert_eq!(
+        said.last().map(String::as_str),
+        Some("STOPPING=1"),
+        "{said:?}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
