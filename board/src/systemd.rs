@@ -2,6 +2,7 @@
 //! `KEY=VALUE` lines to the socket named by `$NOTIFY_SOCKET` (a path, or `@name` for the
 //! abstract namespace). The service unit uses `Type=notify` and `WatchdogSec=`: the box says
 //! `READY=1` once its loop runs, `WATCHDOG=1` from the loop at half the watchdog interval
+//! (the caller decides whether the loop is healthy)
 //! (`$WATCHDOG_USEC`), `STATUS=...` on a state change and `STOPPING=1` on the way out.
 //!
 //! Without `$NOTIFY_SOCKET` (not started by systemd) every call does nothing. Sending never

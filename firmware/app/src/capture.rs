@@ -182,7 +182,12 @@ impl CameraThreads {
                         let mut buf = match cam.next_frame() {
                             Ok(f) => {
                                 // A free buffer, or the oldest unread one (dropped, counted).
-                                let Some(mut buf) = h.acquire() else { break };
+                                let Some(mut buf) = h.acquire() else {
+                                    // Only when the hand-off's lock is poisoned.
+                                    c.errors.fetch_add(1, Ordering::Relaxed);
+                                    std::thread::sleep(Duration::from_millis(5));
+                                    continue;
+                                };
                                 buf.meta = f.meta;
                                 buf.ir.copy_from_slice(f.ir.pixels());
                                 buf.depth.copy_from_slice(f.depth.pixels());

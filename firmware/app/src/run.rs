@@ -798,6 +798,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     });
     let watchdog_every = notifier.watchdog_interval();
     let mut next_watchdog = Instant::now();
+    let (mut published_at_ping, mut emitted_at_ping) = (0u64, 0u64);
     while !stop.load(Ordering::Relaxed) && args.frames.is_none_or(|n| total < n) {
         if !args.fast {
             let deadline = wall + period.mul_f64(total as f64);
@@ -977,7 +978,15 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         if let Some(every) = watchdog_every
             && Instant::now() >= next_watchdog
         {
-            let _ = notifier.notify(b"WATCHDOG=1");
+            // Only while the whole loop moves: when frame sets went to the solve thread
+            // since the last ping, it must have sent one too, or systemd is left to restart
+            // a stuck solver.
+            let emitted = emit_stats.lock().map_or(0, |st| st.emitted);
+            let published = handoff.counters.pushed.load(Ordering::Relaxed);
+            if published == published_at_ping || emitted > emitted_at_ping {
+                let _ = notifier.notify(b"WATCHDOG=1");
+            }
+            (published_at_ping, emitted_at_ping) = (published, emitted);
             next_watchdog += every;
         }
         if total == WARM_UP_FRAMES {
