@@ -11,7 +11,9 @@
 //! input and output shapes, optimizes once, spawns one state and warms it up. After that,
 //! [`PoseModel::infer`] copies the views into a tensor it recycles and copies the outputs into
 //! the caller's arrays. tract still allocates inside `run()` (one output tensor per node); the
-//! count is measured by `tests/tests/zero_alloc.rs` and reported in docs/benchmarks.md.
+//! firmware serves those allocations from a pool reserved at start-up (`democap::alloc`),
+//! proven by `tests/tests/hot_loop_alloc.rs` and reported in docs/benchmarks.md.
+//! [`ViewPair`] runs the model's two per-view branches on two threads.
 
 pub mod pair;
 
