@@ -111,9 +111,8 @@ pub struct PoseModel {
     sha256: String,
     plan: Arc<TypedSimplePlan>,
     state: TypedSimpleState,
-    input: Option<Arc<Tensor>>,
+    input: RecycledInput,
     keypoints: usize,
-    recycled_inputs: u64,
     /// tract's executor for this model's calls: `None` runs on the calling thread only.
     executor: Option<Executor>,
     threads: usize,
@@ -137,6 +136,37 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
         s.push_str(&format!("{b:02x}"));
     }
     s
+}
+
+/// The model's input tensor, refilled for every run. tract may still hold the previous one
+/// (then a fresh tensor is made, and counted).
+pub(crate) struct RecycledInput {
+    shape: [usize; 4],
+    tensor: Arc<Tensor>,
+    fresh: u64,
+}
+
+impl RecycledInput {
+    pub(crate) fn new(shape: [usize; 4]) -> TractResult<Self> {
+        Ok(Self {
+            shape,
+            tensor: Arc::new(Tensor::zero::<f32>(&shape)?),
+            fresh: 0,
+        })
+    }
+
+    /// `data` as the input of the next run.
+    pub(crate) fn fill(&mut self, data: &[f32]) -> TractResult<TValue> {
+        if Arc::get_mut(&mut self.tensor).is_none() {
+            self.tensor = Arc::new(Tensor::zero::<f32>(&self.shape)?);
+            self.fresh += 1;
+        }
+        if let Some(t) = Arc::get_mut(&mut self.tensor) {
+            t.try_as_plain_ram_mut()
+                .and_then(|mut v| v.as_slice_mut::<f32>().map(|s| s.copy_from_slice(data)))?;
+        }
+        Ok(self.tensor.clone().into_tvalue())
+    }
 }
 
 /// Reads an ONNX model, checks its SHA-256 when one is expected, and parses it: the model
@@ -240,16 +270,15 @@ impl PoseModel {
             }
         }
         let (plan, state) = runnable(typed, path)?;
-        let input = Tensor::zero::<f32>(&[2, 1, VIEW_SIZE, VIEW_SIZE])
-            .map_err(|e| load(format!("{e:#}")))?;
+        let input =
+            RecycledInput::new([2, 1, VIEW_SIZE, VIEW_SIZE]).map_err(|e| load(format!("{e:#}")))?;
         let mut model = Self {
             path: path.to_owned(),
             sha256,
             plan,
             state,
-            input: Some(Arc::new(input)),
+            input,
             keypoints,
-            recycled_inputs: 0,
             executor: None,
             threads: 1,
         };
@@ -339,34 +368,7 @@ impl PoseModel {
                 k = self.keypoints
             )));
         }
-        let mut arc = match self.input.take() {
-            Some(a) => a,
-            None => Arc::new(
-                Tensor::zero::<f32>(&[2, 1, VIEW_SIZE, VIEW_SIZE])
-                    .map_err(|e| run(format!("{e:#}")))?,
-            ),
-        };
-        match Arc::get_mut(&mut arc) {
-            Some(t) => {
-                let mut view = t
-                    .try_as_plain_ram_mut()
-                    .map_err(|e| run(format!("{e:#}")))?;
-                view.as_slice_mut::<f32>()
-                    .map_err(|e| run(format!("{e:#}")))?
-                    .copy_from_slice(views);
-            }
-            None => {
-                // Still shared with tract: a fresh tensor (counted).
-                let mut t = Tensor::zero::<f32>(&[2, 1, VIEW_SIZE, VIEW_SIZE])
-                    .map_err(|e| run(format!("{e:#}")))?;
-                t.try_as_plain_ram_mut()
-                    .and_then(|mut v| v.as_slice_mut::<f32>().map(|s| s.copy_from_slice(views)))
-                    .map_err(|e| run(format!("{e:#}")))?;
-                arc = Arc::new(t);
-                self.recycled_inputs += 1;
-            }
-        }
-        let input = tvec!(arc.clone().into_tvalue());
+        let input = tvec!(self.input.fill(views).map_err(|e| run(format!("{e:#}")))?);
         let outputs = match &self.executor {
             Some(executor) => {
                 let state = &mut self.state;
@@ -375,7 +377,6 @@ impl PoseModel {
             None => self.state.run(input),
         }
         .map_err(|e| run(format!("{e:#}")))?;
-        self.input = Some(arc);
         let (Some(kp), Some(cf)) = (outputs.first(), outputs.get(1)) else {
             return Err(run("fewer than two outputs".to_owned()));
         };
@@ -399,7 +400,7 @@ impl PoseModel {
 
     /// How many times the input tensor could not be recycled (tract still held it).
     pub fn input_reallocations(&self) -> u64 {
-        self.recycled_inputs
+        self.input.fresh
     }
 
     /// Which kernels the optimized graph runs (for the int8 check).

@@ -16,7 +16,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use democap_core::render::VIEW_SIZE;
 use tract_onnx::prelude::*;
 
-use crate::{ModelError, read_model, runnable};
+use crate::{ModelError, RecycledInput, read_model, runnable};
 
 /// Floats in one view.
 pub const VIEW_LEN: usize = VIEW_SIZE * VIEW_SIZE;
@@ -25,7 +25,7 @@ pub const VIEW_LEN: usize = VIEW_SIZE * VIEW_SIZE;
 struct Branch {
     path: PathBuf,
     state: TypedSimpleState,
-    input: Option<Arc<Tensor>>,
+    input: RecycledInput,
     keypoints: usize,
 }
 
@@ -68,12 +68,12 @@ impl Branch {
             }
         }
         let (_plan, state) = runnable(typed, path)?;
-        let input = Tensor::zero::<f32>(&[1, 1, VIEW_SIZE, VIEW_SIZE])
-            .map_err(|e| load(format!("{e:#}")))?;
+        let input =
+            RecycledInput::new([1, 1, VIEW_SIZE, VIEW_SIZE]).map_err(|e| load(format!("{e:#}")))?;
         Ok(Self {
             path: path.to_owned(),
             state,
-            input: Some(Arc::new(input)),
+            input,
             keypoints,
         })
     }
@@ -84,22 +84,11 @@ impl Branch {
             path: self.path.clone(),
             detail,
         };
-        let mut arc = match self.input.take() {
-            Some(a) => a,
-            None => Arc::new(fresh_view(view).map_err(|e| fail(format!("{e:#}")))?),
-        };
-        match Arc::get_mut(&mut arc) {
-            Some(t) => t
-                .try_as_plain_ram_mut()
-                .and_then(|mut v| v.as_slice_mut::<f32>().map(|s| s.copy_from_slice(view)))
-                .map_err(|e| fail(format!("{e:#}")))?,
-            None => arc = Arc::new(fresh_view(view).map_err(|e| fail(format!("{e:#}")))?),
-        }
+        let input = self.input.fill(view).map_err(|e| fail(format!("{e:#}")))?;
         let outputs = self
             .state
-            .run(tvec!(arc.clone().into_tvalue()))
+            .run(tvec!(input))
             .map_err(|e| fail(format!("{e:#}")))?;
-        self.input = Some(arc);
         let k = self.keypoints;
         for (i, o) in outputs.iter().enumerate().take(4) {
             let s = o
@@ -113,13 +102,6 @@ impl Branch {
         }
         Ok(())
     }
-}
-
-fn fresh_view(view: &[f32]) -> TractResult<Tensor> {
-    let mut t = Tensor::zero::<f32>(&[1, 1, VIEW_SIZE, VIEW_SIZE])?;
-    t.try_as_plain_ram_mut()
-        .and_then(|mut v| v.as_slice_mut::<f32>().map(|s| s.copy_from_slice(view)))?;
-    Ok(t)
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]

@@ -273,12 +273,7 @@ fn main() {
                 format!("whole frame, model {kind}, {label}"),
                 median_us(n, REPEAT / 2, |i| {
                     pipe.process(&inputs[i]);
-                    job.normalization = pipe.normalization().copied();
-                    job.views.copy_from_slice(pipe.views().as_slice());
-                    job.cloud.clear();
-                    for p in pipe.cloud().points() {
-                        let _ = job.cloud.push(*p);
-                    }
+                    job.take_cloud(&pipe);
                     job.frame.sequence = i as u32;
                     let ok = solver.solve(&mut job).is_ok();
                     black_box(ok && encode(0, &job.frame, &mut buf).is_ok());

@@ -16,7 +16,7 @@ use std::time::Duration;
 use democap_core::body::{JOINT_COUNT, KEYPOINT_COUNT, MARKER_COUNT};
 use democap_core::fuse::{CloudPoint, MAX_CLOUD_POINTS};
 use democap_core::normalize::Normalization;
-use democap_core::pipeline::FrameSetStats;
+use democap_core::pipeline::{CloudPipeline, FrameSetStats};
 use democap_core::render::{VIEW_COUNT, VIEW_PIXELS};
 use democap_core::wire::{JointSample, MarkerSample, PoseFrame};
 use democap_model::{ModelError, PoseModel, ViewPair};
@@ -154,6 +154,16 @@ pub struct Job {
 }
 
 impl Job {
+    /// The pipeline's T_N, views and raw cloud of the frame set it just processed.
+    pub fn take_cloud(&mut self, pipe: &CloudPipeline) {
+        self.normalization = pipe.normalization().copied();
+        self.views.copy_from_slice(pipe.views().as_slice());
+        self.cloud.clear();
+        for p in pipe.cloud().points() {
+            let _ = self.cloud.push(*p);
+        }
+    }
+
     pub fn boxed() -> Box<Self> {
         Box::new(Self {
             sequence: 0,

@@ -900,12 +900,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             job.sequence = total as u32;
             job.flags = flags;
             job.stats = stats;
-            job.normalization = pipe.normalization().copied();
-            job.views.copy_from_slice(pipe.views().as_slice());
-            job.cloud.clear();
-            for p in pipe.cloud().points() {
-                let _ = job.cloud.push(*p);
-            }
+            job.take_cloud(&pipe);
             job.has_truth = frame.markers.len() == MARKER_COUNT;
             for (dst, m) in job.truth_markers_mm.iter_mut().zip(frame.markers.iter()) {
                 *dst = Vec3::from_array(m.position_mm);
