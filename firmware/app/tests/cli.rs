@@ -18,6 +18,10 @@ fn run_on_the_simulated_rig_prints_status_and_exits_0() {
             "--fast",
             "--status-interval-secs",
             "0.2",
+            // Every frame set complete even on a loaded machine: this checks the status
+            // line, not the set deadline (tests/tests/camera_faults.rs does).
+            "--set-deadline-ms",
+            "2000",
             // Not the default ports: a box running on this machine must not fail the test.
             "--udp",
             "off",
