@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Cross-builds the workspace for aarch64 (the box's CPU) and runs its tests under
 # qemu-aarch64 user-mode emulation. Installs what it needs (Debian's gcc-aarch64-linux-gnu
-# and qemu-user, rustup's aarch64 target). Tests that start the democap binary as a process
-# need binfmt_misc to run an aarch64 executable; where the kernel has none they are skipped
-# by this script (listed below), and the in-process tests still cover the same code.
+# and qemu-user, rustup's aarch64 target). Tests that start the democap binary as a process,
+# or time frame sets against short deadlines, are skipped here (listed below); they run
+# natively in tools/test.sh.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -17,13 +17,15 @@ tools/setup.sh
 
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu"
-skip=()
-if [ ! -e /proc/sys/fs/binfmt_misc/qemu-aarch64 ]; then
-    # These spawn target/aarch64-.../democap as a child process.
-    skip=(--skip run_on_the_simulated_rig --skip a_bad_rig_file --skip calibrate_then_run
-          --skip devices_with_none_present --skip a_config_file_with_an_unknown_key
-          --skip under_systemd_it_says_ready)
-fi
+# These spawn target/aarch64-.../democap as a child process: through binfmt_misc where it is
+# registered, so on such machines they would run under emulation with timing they were not
+# written for. They are skipped everywhere here (they run natively in tools/test.sh; the
+# in-process tests cover the same code on aarch64, and tools/boot-test.sh runs the aarch64
+# binary under systemd in an emulated arm64 machine).
+skip=(--skip run_on_the_simulated_rig --skip a_bad_rig_file --skip calibrate_then_run
+      --skip devices_with_none_present --skip a_config_file_with_an_unknown_key
+      --skip under_systemd_it_says_ready
+      --skip sighup_moves_the_stream --skip start_up_says_which_cameras)
 # The whole-loop allocation proof runs 10,000 frame sets with the model: minutes natively,
 # hours under emulation. It runs natively in tools/test.sh; here the model crate's tract
 # check (tract's aarch64 NEON kernels against onnxruntime's x86 outputs on the fixtures)
@@ -34,5 +36,7 @@ skip+=(--skip ten_thousand_frame_sets_with_the_model)
 # short, and the failing-model test runs the int8 model at the real 30 Hz. Both run natively
 # in tools/test.sh.
 skip+=(--skip a_stalled_and_a_late_camera --skip a_failing_model_call)
+# The same for the health test: it judges a camera missing by a 100 ms set deadline.
+skip+=(--skip without_its_calibration_file_the_box_streams_flagged)
 echo "== aarch64: build and test under qemu-aarch64"
 cargo test --locked --workspace --target aarch64-unknown-linux-gnu -- "${skip[@]}"

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The Yocto layer's checks (run by tools/test.sh): its crates list is Cargo.lock's, and
-# oelint-adv (PyPI, pinned in tools/python/requirements.txt) finds nothing in its recipes.
+# oelint-adv (PyPI, pinned in tools/python/requirements.txt) finds nothing in its recipes, and
+# its kas file is valid for the pinned kas (tools/check-kas.py).
 #
 # Rules switched off, and why:
 # - oelint.vars.homepageping: HOMEPAGE is the repository's placeholder address (and the
@@ -13,6 +14,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 .venv/bin/python tools/yocto-crates.py --check
+.venv/bin/python tools/check-kas.py
 cd yocto/meta-democap
 out=$(../../.venv/bin/oelint-adv --quiet --release wrynose --relpaths --jobs 1 \
     --suppress oelint.vars.homepageping \

@@ -1,7 +1,8 @@
 //! The hardware trigger: ~100 us pulses on a GPIO output line (through the 1.8 V level
 //! shifter, docs/wiring.md) at the nominal frame rate, on absolute deadlines of
 //! CLOCK_MONOTONIC, each pulse's timestamp recorded. Implements the core's `Trigger`, like
-//! the simulated trigger.
+//! the simulated trigger. The status LED ([`GpioLed`]) is one more output line, switched by
+//! the app's LED thread in the pattern `democap_core::health::led_on` gives.
 //!
 //! Not exercised on this machine (no GPIO chip here); `tests/gpio_trigger.rs` runs against a
 //! kernel `gpio-sim` chip where the environment provides one (the field issue's emulated
@@ -9,7 +10,7 @@
 
 use std::fmt;
 
-use democap_core::ports::{Clock, Error, ErrorKind, Trigger, TriggerPulse};
+use democap_core::ports::{Clock, Error, ErrorKind, StatusLed, Trigger, TriggerPulse};
 use rustix::thread::clock_nanosleep_absolute;
 use rustix::time::{ClockId, Timespec};
 
@@ -173,5 +174,46 @@ impl Trigger for GpioTrigger {
         };
         self.next_index += 1;
         Ok(pulse)
+    }
+}
+
+/// The status LED on a GPIO output line (lit = high).
+pub struct GpioLed {
+    line: gpiod::Lines<gpiod::Output>,
+    line_id: u32,
+}
+
+impl fmt::Debug for GpioLed {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("GpioLed")
+            .field("line", &self.line_id)
+            .finish_non_exhaustive()
+    }
+}
+
+impl GpioLed {
+    /// Requests `line` of `chip` as an output, off.
+    pub fn new(chip: &gpiod::Chip, line: u32) -> Result<Self, GpioError> {
+        let opts = gpiod::Options::output([line])
+            .values([false])
+            .consumer("democap-status-led");
+        let lines = chip.request_lines(opts).map_err(|e| GpioError::Line {
+            line,
+            message: e.to_string(),
+        })?;
+        Ok(Self {
+            line: lines,
+            line_id: line,
+        })
+    }
+}
+
+impl StatusLed for GpioLed {
+    type Error = GpioError;
+
+    fn set(&mut self, on: bool) -> Result<(), GpioError> {
+        self.line.set_values([on]).map_err(|e| GpioError::Write {
+            message: e.to_string(),
+        })
     }
 }

@@ -23,6 +23,7 @@ pub mod clip;
 pub mod config;
 pub mod eval;
 pub mod geometry;
+pub mod led;
 pub mod markers_file;
 pub mod motion;
 pub mod placement;
@@ -36,6 +37,7 @@ pub mod visibility;
 
 pub use camera::{CameraTruth, SimCamera};
 pub use config::{NoiseConfig, RigConfig};
+pub use led::{LedRecord, SimLed};
 pub use motion::{MotionSource, ProceduralWalk, StandingPose};
 pub use trigger::{PulseBoard, SimClock, SimTrigger};
 

@@ -8,6 +8,10 @@
 //! file = "board/sim/rigs/cross4.toml"   # simulated rig description (when no cameras)
 //! seed = 7
 //! noise = true
+//! calibration = "/var/lib/democap/calibration.toml"  # from `democap calibrate`; when the
+//!                                        # file does not exist the box streams uncalibrated
+//! set_deadline_ms = 30.0                 # how long a frame set waits for its cameras
+//!                                        # (default: 90 % of the frame period)
 //!
 //! [model]
 //! path = "model/democap-int8.onnx"       # or "off": stream the simulator's truth
@@ -23,12 +27,20 @@
 //! multicast_ttl = 1
 //! record_dir = "recordings"
 //! status_interval_secs = 1.0
+//! status_lines = true    # the per-interval line on stdout (default: off under journald)
+//! status_led = "off"     # or "sim", or "CHIP_LABEL:LINE"
 //!
 //! [scheduling]
 //! realtime = false      # SCHED_FIFO for the capture and solve threads
 //! priority = 50         # 1..99
 //! lock_memory = false   # mlockall(MCL_CURRENT | MCL_FUTURE)
 //! ```
+//!
+//! SIGHUP re-reads the file while the box runs. Applied without a restart: `output.udp`,
+//! `output.osc`, `output.record_dir`, `output.status_interval_secs`,
+//! `output.status_lines` and `rig.calibration`. Anything else that changed is named in the
+//! log as needing a restart. A file that does not parse is refused with its error and the
+//! running configuration stays.
 
 use std::path::{Path, PathBuf};
 
@@ -51,6 +63,8 @@ struct RigSection {
     file: Option<PathBuf>,
     seed: Option<u64>,
     noise: Option<bool>,
+    calibration: Option<PathBuf>,
+    set_deadline_ms: Option<f64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -72,6 +86,8 @@ struct OutputSection {
     multicast_ttl: Option<u32>,
     record_dir: Option<PathBuf>,
     status_interval_secs: Option<f64>,
+    status_lines: Option<bool>,
+    status_led: Option<String>,
 }
 
 /// Real-time scheduling of the hot-loop threads.
@@ -113,6 +129,9 @@ pub struct Settings {
     pub scheduling: Scheduling,
     /// Memory reserved at start-up for the model's calls, MiB (0: the system allocator).
     pub model_pool_mib: u32,
+    /// The per-interval status line on stdout; `None`: on unless stdout/stderr go to the
+    /// journal (`JOURNAL_STREAM` set), where one line per state change is said instead.
+    pub status_lines: Option<bool>,
 }
 
 /// Default of `[model] pool_mib`: the shipped model's calls carve about 4.2 MiB of it.
@@ -152,6 +171,7 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
     let mut model = cli.model.clone();
     let mut sha = cli.model_sha256.clone();
     let mut model_pool_mib = DEFAULT_MODEL_POOL_MIB;
+    let mut status_lines = None;
     if let Some(path) = &cli.config {
         let text = std::fs::read_to_string(path)
             .map_err(|e| AppError::Input(format!("{}: {e}", path.display())))?;
@@ -183,6 +203,14 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
             {
                 args.no_noise = !noise;
             }
+            if let Some(c) = r.calibration
+                && cli.calibration.is_none()
+            {
+                args.calibration = Some(c);
+            }
+            if cli.set_deadline_ms.is_none() {
+                args.set_deadline_ms = r.set_deadline_ms;
+            }
         }
         if let Some(o) = file.output {
             take!(udp, o.udp);
@@ -192,6 +220,8 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
             take!(multicast_ttl, o.multicast_ttl);
             take!(record_dir, o.record_dir);
             take!(status_interval_secs, o.status_interval_secs);
+            take!(status_led, o.status_led);
+            status_lines = o.status_lines;
         }
         if let Some(m) = file.model {
             if cli.model == d.model
@@ -246,10 +276,12 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
             "status_interval_secs must be a positive number".into(),
         ));
     }
+    crate::field::LedChoice::parse(&args.status_led).map_err(AppError::Config)?;
     Ok(Settings {
         model: model_choice(&model, sha)?,
         args,
         scheduling,
         model_pool_mib,
+        status_lines,
     })
 }

@@ -65,6 +65,14 @@ pub struct Status {
     pub model_failures: u64,
     /// Frame sets dropped between capture and solve because the solver was behind.
     pub dropped_frame_sets: u64,
+    /// "starting", "ok", "degraded" or "error" (`democap_core::health`), and why.
+    pub state: String,
+    pub state_reasons: Vec<String>,
+    /// The status LED: "off", "sim: lit|dark, N switches" or the GPIO line.
+    pub led: String,
+    /// Configuration reloads (SIGHUP) and what the last one did.
+    pub reloads: u64,
+    pub last_reload: String,
 }
 
 /// State shared by the loop and the endpoints.
@@ -74,6 +82,10 @@ pub struct Shared {
     pub config_json: Mutex<String>,
     pub recording_requested: AtomicBool,
     pub stop: AtomicBool,
+    /// New outputs from a reload, for the thread that emits frames (see `output_swap_ready`).
+    pub output_swap: Mutex<Option<crate::output::OutputSwap>>,
+    /// Set when `output_swap` holds a swap; the emitter checks it once per frame.
+    pub output_swap_ready: AtomicBool,
 }
 
 fn json_response(code: u16, body: String) -> tiny_http::Response<std::io::Cursor<Vec<u8>>> {

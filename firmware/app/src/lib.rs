@@ -13,6 +13,7 @@ pub mod capture;
 pub mod config;
 pub mod control;
 pub mod devices;
+pub mod field;
 pub mod hot;
 pub mod output;
 pub mod run;
@@ -84,6 +85,10 @@ pub struct RunArgs {
     /// Folder for recordings started from the control endpoint.
     #[arg(long, default_value = "recordings")]
     pub record_dir: std::path::PathBuf,
+    /// The status LED: `off`, `sim` (simulated, shown in /status) or `CHIP_LABEL:LINE`, a
+    /// GPIO output line (steady: ok, 1 Hz: degraded, 5 Hz: error, short flash: starting).
+    #[arg(long, default_value = "off")]
+    pub status_led: String,
 }
 
 impl Default for RunArgs {
@@ -108,6 +113,7 @@ impl Default for RunArgs {
             osc: "off".into(),
             calibration: None,
             record_dir: "recordings".into(),
+            status_led: "off".into(),
         }
     }
 }

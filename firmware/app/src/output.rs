@@ -10,6 +10,15 @@ use std::thread::JoinHandle;
 
 use democap_core::wire::{MAX_DATAGRAM_BYTES, PoseFrame, WireError, encode};
 
+/// Outputs replaced by a configuration reload (SIGHUP); `None` fields stay as they are,
+/// `Some(None)` turns that output off.
+#[derive(Debug, Default)]
+pub struct OutputSwap {
+    pub sender: Option<Option<PoseSender>>,
+    pub osc: Option<Option<PoseSender>>,
+    pub record_dir: Option<std::path::PathBuf>,
+}
+
 /// Sends each pose frame as one datagram.
 #[derive(Debug)]
 pub struct PoseSender {

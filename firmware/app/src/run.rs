@@ -37,11 +37,13 @@ use glam::Vec3;
 use crate::capture::{CameraThreads, Collected, Fault};
 use crate::config::ModelChoice;
 use crate::control::{CameraStatus, Shared, Status, start_discovery, start_http};
+use crate::field::{HealthMonitor, LedChoice, spawn_led};
 use crate::hot::{Handoff, Job, Role, Solver, set_role, with_role};
-use crate::output::{PoseSender, Recorder, encode_frame};
+use crate::output::{OutputSwap, PoseSender, Recorder, encode_frame};
 use crate::{AppError, RunArgs};
 use democap_board::systemd::Notifier;
-use democap_core::wire::FLAG_NOT_SOLVED;
+use democap_core::health::IntervalCounts;
+use democap_core::wire::{FLAG_NOT_SOLVED, FLAG_UNCALIBRATED};
 use democap_model::PoseModel;
 use std::sync::Mutex;
 
@@ -96,6 +98,8 @@ struct Interval {
     pipeline_max_nanos: u64,
     errors_mm: Vec<f32>,
     per_camera_observations: [u64; 8],
+    /// Frame sets each camera delivered a usable frame to.
+    per_camera_delivered: [u64; 8],
 }
 
 impl Interval {
@@ -335,6 +339,218 @@ pub struct RunReport {
     pub processing_ms_p50: f64,
     pub processing_ms_p99: f64,
     pub processing_ms_max: f64,
+    /// The state and camera changes the box said, in order (one log line each).
+    pub state_changes: Vec<String>,
+    /// Switches of the simulated status LED (`--status-led sim`; 0 otherwise).
+    pub led_switches: u64,
+    /// Configuration reloads applied (SIGHUP), and refused.
+    pub reloads: u64,
+    pub reloads_refused: u64,
+}
+
+/// The camera poses in use and what `/status` says of them.
+struct CalibrationState {
+    models: Vec<CameraModel>,
+    summary: String,
+    grades: Vec<String>,
+    /// False when a calibration is configured but its file does not exist yet.
+    calibrated: bool,
+}
+
+/// The calibration at `path` over the rig's `nominal` cameras; without a path, the
+/// simulated rig's exact poses. A configured file that does not exist is not an error: the
+/// box streams with the nominal poses, says it is uncalibrated and flags its frames. A file
+/// that exists but cannot be read or parsed, or was made with other cameras, is.
+fn load_calibration(
+    path: Option<&std::path::Path>,
+    nominal: &[CameraModel],
+) -> Result<CalibrationState, AppError> {
+    let Some(path) = path else {
+        return Ok(CalibrationState {
+            models: nominal.to_vec(),
+            summary: "simulated rig (exact poses)".into(),
+            grades: Vec::new(),
+            calibrated: true,
+        });
+    };
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Ok(CalibrationState {
+                models: nominal.to_vec(),
+                summary: format!(
+                    "none: {} does not exist; streaming with the rig's nominal camera poses, \
+                     frames flagged uncalibrated (run `democap calibrate`)",
+                    path.display()
+                ),
+                grades: Vec::new(),
+                calibrated: false,
+            });
+        }
+        Err(e) => return Err(AppError::Input(format!("{}: {e}", path.display()))),
+    };
+    let file = CalibrationFile::from_toml(&text)
+        .map_err(|e| AppError::Config(format!("{}: {e}", path.display())))?;
+    let serials: Vec<(u8, String)> = nominal
+        .iter()
+        .map(|m| (m.id(), format!("SIM-{}", m.id())))
+        .collect();
+    let connected: Vec<(u8, &str)> = serials.iter().map(|(i, s)| (*i, s.as_str())).collect();
+    file.check_serials(&connected)
+        .map_err(|e| AppError::Config(format!("{}: {e}", path.display())))?;
+    let mut models = nominal.to_vec();
+    for m in models.iter_mut() {
+        if let Some(entry) = file.camera.iter().find(|c| c.id == m.id()) {
+            *m = entry.model().map_err(|e| {
+                AppError::Config(format!("{}: camera {}: {e}", path.display(), m.id()))
+            })?;
+        }
+    }
+    let grades = file
+        .camera
+        .iter()
+        .map(|c| {
+            format!(
+                "camera {}: grade {} ({:.2} px)",
+                c.id, c.grade, c.residual_px
+            )
+        })
+        .collect();
+    Ok(CalibrationState {
+        models,
+        summary: format!("{} (made {})", path.display(), file.date),
+        grades,
+        calibrated: true,
+    })
+}
+
+/// The settings a reload (SIGHUP) may change while the box runs.
+#[derive(Debug, Clone, PartialEq)]
+struct Live {
+    udp: String,
+    osc: String,
+    record_dir: std::path::PathBuf,
+    status_interval_secs: f64,
+    status_lines: bool,
+    calibration: Option<std::path::PathBuf>,
+}
+
+impl Live {
+    fn of(settings: &crate::config::Settings) -> Self {
+        let a = &settings.args;
+        Self {
+            udp: a.udp.clone(),
+            osc: a.osc.clone(),
+            record_dir: a.record_dir.clone(),
+            status_interval_secs: a.status_interval_secs,
+            status_lines: settings
+                .status_lines
+                .unwrap_or_else(|| std::env::var_os("JOURNAL_STREAM").is_none()),
+            calibration: a.calibration.clone(),
+        }
+    }
+}
+
+/// What a reload prepared; nothing of it is applied until all of it succeeded.
+struct Reloaded {
+    live: Live,
+    swap: OutputSwap,
+    calibration: Option<CalibrationState>,
+    /// What changes, in words.
+    applied: Vec<String>,
+    /// Settings that changed in the file but need a restart.
+    restart: Vec<&'static str>,
+}
+
+/// Re-reads the configuration (the same flags, the file as it is now) and prepares what
+/// can change without a restart: new sockets, the calibration. Any error refuses it whole.
+fn prepare_reload(
+    cli: &RunArgs,
+    running: &crate::config::Settings,
+    live: &Live,
+    nominal: &[CameraModel],
+) -> Result<Reloaded, AppError> {
+    let new = crate::config::settings(cli)?;
+    let (a, r) = (&new.args, &running.args);
+    let mut restart = Vec::new();
+    if a.rig != r.rig || a.seed != r.seed || a.no_noise != r.no_noise {
+        restart.push("rig");
+    }
+    if new.model != running.model
+        || a.view_threads != r.view_threads
+        || new.model_pool_mib != running.model_pool_mib
+    {
+        restart.push("model");
+    }
+    if a.http != r.http {
+        restart.push("output.http");
+    }
+    if a.discovery != r.discovery {
+        restart.push("output.discovery");
+    }
+    if a.multicast_ttl != r.multicast_ttl {
+        restart.push("output.multicast_ttl");
+    }
+    if a.status_led != r.status_led {
+        restart.push("output.status_led");
+    }
+    if new.scheduling != running.scheduling {
+        restart.push("scheduling");
+    }
+    let next = Live::of(&new);
+    let mut swap = OutputSwap::default();
+    let mut applied = Vec::new();
+    let sender = |flag: &str, value: &str| -> Result<Option<PoseSender>, AppError> {
+        match parse_addr(flag, value)? {
+            Some(dest) => Ok(Some(
+                PoseSender::new(dest, r.multicast_ttl).map_err(AppError::Config)?,
+            )),
+            None => Ok(None),
+        }
+    };
+    if next.udp != live.udp {
+        swap.sender = Some(sender("output.udp", &next.udp)?);
+        applied.push(format!("udp {} -> {}", live.udp, next.udp));
+    }
+    if next.osc != live.osc {
+        swap.osc = Some(sender("output.osc", &next.osc)?);
+        applied.push(format!("osc {} -> {}", live.osc, next.osc));
+    }
+    if next.record_dir != live.record_dir {
+        swap.record_dir = Some(next.record_dir.clone());
+        applied.push(format!(
+            "record_dir {} -> {}",
+            live.record_dir.display(),
+            next.record_dir.display()
+        ));
+    }
+    if next.status_interval_secs != live.status_interval_secs {
+        applied.push(format!(
+            "status_interval_secs {} -> {}",
+            live.status_interval_secs, next.status_interval_secs
+        ));
+    }
+    if next.status_lines != live.status_lines {
+        applied.push(format!(
+            "status_lines {} -> {}",
+            live.status_lines, next.status_lines
+        ));
+    }
+    // The calibration is read again even at the same path: it may have been redone.
+    let calibration = if next.calibration.is_some() || live.calibration.is_some() {
+        let c = load_calibration(next.calibration.as_deref(), nominal)?;
+        applied.push(format!("calibration: {}", c.summary));
+        Some(c)
+    } else {
+        None
+    };
+    Ok(Reloaded {
+        live: next,
+        swap,
+        calibration,
+        applied,
+        restart,
+    })
 }
 
 /// Frames out: UDP, OSC and the recorder, on the thread that finishes frames.
@@ -390,8 +606,35 @@ impl Emitter {
         }
     }
 
+    /// Takes the outputs a reload prepared (on the capture thread, where the allocations
+    /// are not counted); the old sockets close here.
+    fn apply_output_swap(&mut self) {
+        self.shared
+            .output_swap_ready
+            .store(false, Ordering::Relaxed);
+        let swap = match self.shared.output_swap.lock() {
+            Ok(mut g) => g.take(),
+            Err(_) => None,
+        };
+        let Some(swap) = swap else { return };
+        with_role(Role::Other, || {
+            if let Some(sender) = swap.sender {
+                self.sender = sender;
+            }
+            if let Some(osc) = swap.osc {
+                self.osc = osc.map(|s| (s, [0u8; MAX_OSC_BYTES]));
+            }
+            if let Some(dir) = swap.record_dir {
+                self.record_dir = dir;
+            }
+        });
+    }
+
     /// Stamps `sent`, encodes, sends, records; returns the latency trigger -> sent.
     fn emit(&mut self, flags: u16, frame: &mut PoseFrame, clock: &MonotonicClock) -> u64 {
+        if self.shared.output_swap_ready.load(Ordering::Relaxed) {
+            self.apply_output_swap();
+        }
         let sent_nanos = clock.now_nanos();
         let latency = sent_nanos.saturating_sub(frame.stamps.trigger_nanos);
         frame.stamps.sent_offset_nanos = latency.min(u32::MAX as u64) as u32;
@@ -615,9 +858,28 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             }
         }
     }
+    // Start-up discovery: the D415s on the bus (sysfs). This build cannot stream from them
+    // yet (the devices issue), so the simulated rig runs either way; a box with cameras
+    // plugged in says so rather than pretend.
+    let on_bus = democap_board::usb::enumerate(&democap_board::usb::sysfs_root());
+    let bus_summary = if on_bus.is_empty() {
+        format!(
+            "no D415 on the bus (USB 8086:0ad3 under {})",
+            democap_board::usb::sysfs_root().display()
+        )
+    } else {
+        format!(
+            "{} D415 on the bus ({}), but this build cannot stream from them yet",
+            on_bus.len(),
+            on_bus
+                .iter()
+                .map(|c| format!("port {} serial {}", c.port_path, c.serial))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    };
     eprintln!(
-        "democap: no D415 support in this build yet (the devices issue adds it); running the \
-         simulated rig: {} cameras at {} Hz, seed {}",
+        "democap: {bus_summary}; running the simulated rig: {} cameras at {} Hz, seed {}",
         cfg.cameras.len(),
         cfg.frame_rate_hz,
         cfg.seed
@@ -628,6 +890,12 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         signal_hook::flag::register(signal, stop.clone())
             .map_err(|e| AppError::Internal(format!("cannot install signal handler: {e}")))?;
     }
+    // SIGHUP: re-read the configuration at the next frame set (see `prepare_reload`).
+    let reload_requested = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, reload_requested.clone())
+        .map_err(|e| AppError::Internal(format!("cannot install the SIGHUP handler: {e}")))?;
+    let led_choice = LedChoice::parse(&args.status_led).map_err(AppError::Config)?;
+    let mut live = Live::of(&settings);
     let model_json = match &settings.model {
         ModelChoice::Off => serde_json::json!("off (simulator truth)"),
         ModelChoice::File { path, .. } => serde_json::json!({
@@ -637,6 +905,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     };
     let config_json = serde_json::json!({
         "source": "simulated rig",
+        "cameras_on_bus": bus_summary,
         "frame_rate_hz": cfg.frame_rate_hz,
         "seed": cfg.seed,
         "cameras": cfg.cameras.iter().map(|c| serde_json::json!({"id": c.id, "name": c.name, "position_mm": c.position_mm})).collect::<Vec<_>>(),
@@ -700,39 +969,14 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let frame_rate_hz = cfg.frame_rate_hz;
     let mut rig = SimRig::new(cfg, Arc::new(ProceduralWalk::new(seed)))
         .map_err(|e| AppError::Config(e.to_string()))?;
-    let mut models = rig.camera_models();
-    let mut calibration_summary = "simulated rig (exact poses)".to_string();
-    let mut calibration_grades = Vec::new();
-    if let Some(path) = &args.calibration {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| AppError::Input(format!("{}: {e}", path.display())))?;
-        let file = CalibrationFile::from_toml(&text)
-            .map_err(|e| AppError::Config(format!("{}: {e}", path.display())))?;
-        let serials: Vec<(u8, String)> = models
-            .iter()
-            .map(|m| (m.id(), format!("SIM-{}", m.id())))
-            .collect();
-        let connected: Vec<(u8, &str)> = serials.iter().map(|(i, s)| (*i, s.as_str())).collect();
-        file.check_serials(&connected)
-            .map_err(|e| AppError::Config(format!("{}: {e}", path.display())))?;
-        for m in models.iter_mut() {
-            if let Some(entry) = file.camera.iter().find(|c| c.id == m.id()) {
-                *m = entry.model().map_err(|e| {
-                    AppError::Config(format!("{}: camera {}: {e}", path.display(), m.id()))
-                })?;
-            }
-        }
-        calibration_grades = file
-            .camera
-            .iter()
-            .map(|c| {
-                format!(
-                    "camera {}: grade {} ({:.2} px)",
-                    c.id, c.grade, c.residual_px
-                )
-            })
-            .collect();
-        calibration_summary = format!("{} (made {})", path.display(), file.date);
+    let nominal_models = rig.camera_models();
+    let CalibrationState {
+        mut models,
+        summary: mut calibration_summary,
+        grades: mut calibration_grades,
+        mut calibrated,
+    } = load_calibration(args.calibration.as_deref(), &nominal_models)?;
+    if args.calibration.is_some() {
         eprintln!("democap: using calibration {calibration_summary}");
     }
     apply_scheduling(&settings.scheduling, "democap-capture");
@@ -774,12 +1018,58 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let mut late_frames = vec![0u64; cams.len()];
     let mut missing_frames = vec![0u64; cams.len()];
     let mut incomplete_sets = 0u64;
+    // Health, one log line per change, and the status LED on a thread of its own.
+    let mut health = HealthMonitor::new(models.len());
+    let led_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut sim_led = None;
+    let mut led_unavailable = None;
+    let led_thread = match &led_choice {
+        LedChoice::Off => None,
+        LedChoice::Sim => {
+            let led = democap_sim::SimLed::new();
+            sim_led = Some(led.record());
+            Some(spawn_led(led, health.state.clone(), led_stop.clone()))
+        }
+        // A missing LED must not stop the capture: said once, shown in /status.
+        LedChoice::Gpio { chip_label, line } => match democap_board::gpio::find_chip(chip_label)
+            .and_then(|chip| democap_board::gpio::GpioLed::new(&chip, *line))
+        {
+            Ok(led) => Some(spawn_led(led, health.state.clone(), led_stop.clone())),
+            Err(e) => {
+                let why = format!(
+                    "unavailable ({e}); running without it: fix output.status_led \
+                     ({chip_label}:{line})"
+                );
+                eprintln!("democap: status LED {why}");
+                led_unavailable = Some(why);
+                None
+            }
+        },
+    }
+    .transpose()
+    .map_err(|e| AppError::Internal(format!("cannot start the LED thread: {e}")))?;
+    let led_text = |sim: &Option<Arc<democap_sim::LedRecord>>| match (&led_choice, sim) {
+        _ if led_unavailable.is_some() => led_unavailable.clone().unwrap_or_default(),
+        (LedChoice::Sim, Some(r)) => format!(
+            "sim: {}, {} switches",
+            if r.on.load(Ordering::Relaxed) {
+                "lit"
+            } else {
+                "dark"
+            },
+            r.switches.load(Ordering::Relaxed)
+        ),
+        (LedChoice::Gpio { chip_label, line }, _) => format!("gpio {chip_label}:{line}"),
+        _ => "off".to_string(),
+    };
+    let (mut reloads, mut reloads_refused, mut last_reload) = (0u64, 0u64, String::new());
+    let (mut solved_at_status, mut failures_at_status) = (0u64, 0u64);
     let mut pipe = Box::new(CloudPipeline::new(PipelineConfig::default(), rig.volume));
     let clock = MonotonicClock;
     let start = clock.now_nanos();
     let wall = Instant::now();
     let period = Duration::from_secs_f64(1.0 / frame_rate_hz as f64);
-    let interval = Duration::from_secs_f64(args.status_interval_secs);
+    let mut interval = Duration::from_secs_f64(live.status_interval_secs);
     let mut next_status = wall + interval;
     let mut last_status = wall;
     let mut acc = Interval {
@@ -891,6 +1181,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         if flags_incomplete(&stats, models.len()) {
             flags |= FLAG_INCOMPLETE;
         }
+        if !calibrated {
+            flags |= FLAG_UNCALIBRATED;
+        }
         frame.stamps.trigger_nanos = trigger_nanos;
         frame.stamps.last_frame_offset_nanos = (frames_nanos - trigger_nanos) as u32;
         frame.stamps.solved_offset_nanos = (solved_nanos - trigger_nanos) as u32;
@@ -941,7 +1234,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         for (slot, c) in stats.cameras.iter().take(models.len()).enumerate() {
             match c {
                 CameraOutcome::Detected(s) => {
-                    acc.per_camera_observations[slot] += s.observations as u64
+                    acc.per_camera_observations[slot] += s.observations as u64;
+                    acc.per_camera_delivered[slot] += 1;
                 }
                 _ => {
                     acc.camera_failures += 1;
@@ -964,6 +1258,60 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             }
         }
         total += 1;
+        if reload_requested.swap(false, Ordering::Relaxed) {
+            let role_before = if total > WARM_UP_FRAMES {
+                Role::Hot
+            } else {
+                Role::Other
+            };
+            set_role(Role::Other);
+            let _ = notifier.notify(
+                format!("RELOADING=1\nMONOTONIC_USEC={}", clock.now_nanos() / 1000).as_bytes(),
+            );
+            match prepare_reload(cli, &settings, &live, &nominal_models) {
+                Ok(r) => {
+                    if let Some(c) = r.calibration {
+                        models = c.models;
+                        calibration_summary = c.summary;
+                        calibration_grades = c.grades;
+                        calibrated = c.calibrated;
+                        bump = BumpMonitor::new(models.clone());
+                        bump_said.clear();
+                    }
+                    if let Ok(mut g) = shared.output_swap.lock() {
+                        *g = Some(r.swap);
+                        shared.output_swap_ready.store(true, Ordering::Relaxed);
+                    }
+                    interval = Duration::from_secs_f64(r.live.status_interval_secs);
+                    next_status = next_status.min(Instant::now() + interval);
+                    live = r.live;
+                    reloads += 1;
+                    last_reload = format!(
+                        "applied: {}{}",
+                        if r.applied.is_empty() {
+                            "nothing changed".to_string()
+                        } else {
+                            r.applied.join("; ")
+                        },
+                        if r.restart.is_empty() {
+                            String::new()
+                        } else {
+                            format!(
+                                "; changed but needs a restart (systemctl restart democap): {}",
+                                r.restart.join(", ")
+                            )
+                        }
+                    );
+                }
+                Err(e) => {
+                    reloads_refused += 1;
+                    last_reload = format!("refused, the running configuration stays: {e}");
+                }
+            }
+            eprintln!("democap: reload {last_reload}");
+            let _ = notifier.notify(b"READY=1");
+            set_role(role_before);
+        }
         if total == 1 && notifier.is_active() {
             let _ = notifier.notify(b"READY=1");
             let status = format!("STATUS=streaming: {source}, {} cameras", models.len());
@@ -1033,12 +1381,43 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             } else {
                 String::new()
             };
+            let mut counts = IntervalCounts {
+                frame_sets: acc.frames,
+                cameras: models.len(),
+                delivered: acc.per_camera_delivered,
+                calibrated,
+                camera_moved: !bump_said.is_empty(),
+                model_calls: 0,
+                model_failures: 0,
+                dropped: dropped - last_dropped,
+            };
+            if solve_thread.is_some() {
+                counts.model_calls =
+                    (st.solved - solved_at_status) + (st.model_failures - failures_at_status);
+                counts.model_failures = st.model_failures - failures_at_status;
+            }
+            (solved_at_status, failures_at_status) = (st.solved, st.model_failures);
+            let before = health.health();
+            if !health.update(&counts, &names).is_empty() && health.health() != before {
+                let status = format!(
+                    "STATUS={}: {source}, {} cameras{}",
+                    health.health().as_str(),
+                    models.len(),
+                    crate::field::reason_names(health.reasons())
+                        .iter()
+                        .map(|r| format!("; {r}"))
+                        .collect::<String>()
+                );
+                let _ = notifier.notify(status.as_bytes());
+            }
             last_emitted = st.emitted;
             last_dropped = dropped;
-            println!(
-                "{}{model_line}",
-                acc.line(elapsed, span, models.len(), (p50, p99))
-            );
+            if live.status_lines {
+                println!(
+                    "{}{model_line}",
+                    acc.line(elapsed, span, models.len(), (p50, p99))
+                );
+            }
             // Publish without ever waiting for an HTTP client.
             if let Ok(mut s) = shared.status.try_lock() {
                 *s = Status {
@@ -1090,6 +1469,14 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     not_solved_frames: st.not_solved,
                     model_failures: st.model_failures,
                     dropped_frame_sets: dropped,
+                    state: health.health().as_str().into(),
+                    state_reasons: crate::field::reason_names(health.reasons())
+                        .into_iter()
+                        .map(String::from)
+                        .collect(),
+                    led: led_text(&sim_led),
+                    reloads,
+                    last_reload: last_reload.clone(),
                 };
             }
             acc.errors_mm.clear();
@@ -1105,6 +1492,10 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     }
     set_role(Role::Other);
     let _ = notifier.notify(b"STOPPING=1");
+    led_stop.store(true, Ordering::Relaxed);
+    if let Some(t) = led_thread {
+        let _ = t.join();
+    }
     handoff.close();
     let emitter = match solve_thread {
         Some(t) => t
@@ -1156,6 +1547,12 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 incomplete_sets,
                 camera_missing: missing_frames.clone(),
                 camera_late: late_frames.clone(),
+                state_changes: health.said.clone(),
+                led_switches: sim_led
+                    .as_ref()
+                    .map_or(0, |r| r.switches.load(Ordering::Relaxed)),
+                reloads,
+                reloads_refused,
             }
         }
         Err(_) => RunReport {

@@ -21,6 +21,7 @@ pub mod decode;
 pub mod detect;
 pub mod frame;
 pub mod fuse;
+pub mod health;
 pub mod math;
 pub mod normalize;
 pub mod osc;

@@ -80,3 +80,10 @@ pub trait CameraSource {
     /// The next frame pair; the buffers stay valid until the next call.
     fn next_frame(&mut self) -> Result<CameraFrame<'_>, Self::Error>;
 }
+
+/// The status LED: one output line, on or off. The blink pattern that shows the box's
+/// health is [`crate::health::led_on`]; adapters only switch the line.
+pub trait StatusLed {
+    type Error: Error;
+    fn set(&mut self, on: bool) -> Result<(), Self::Error>;
+}

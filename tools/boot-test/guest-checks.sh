@@ -1,0 +1,78 @@
+#!/bin/bash
+# In the emulated guest, once democap.service is up: what the boot test reports besides the
+# pose frames the host receives. Every line starts with BOOTTEST so the host can pick them
+# out of the serial console.
+set -u
+say() { echo "BOOTTEST $*"; }
+GPIO_LABEL=${GPIO_LABEL:-9030000.pl061}
+# Emulated timers: pulses land within milliseconds of their deadlines, not microseconds.
+TOLERANCE_MS=${TOLERANCE_MS:-50}
+# /status over HTTP, as a service laptop would read it (no curl in the guest: bash's /dev/tcp).
+bash -c 'exec 3<>/dev/tcp/127.0.0.1/9780; printf "GET /status HTTP/1.0\r\n\r\n" >&3; cat <&3' > /tmp/status.json 2>/dev/null
+say "democap.service: $(systemctl is-active democap.service) (NRestarts=$(systemctl show -p NRestarts --value democap.service))"
+pid=$(systemctl show -p MainPID --value democap.service)
+say "democap runs as: $(stat -c %U /proc/"$pid" 2>/dev/null), groups $(id -Gn democap | tr ' ' ,)"
+
+# GPIO: Debian's arm64 kernels have no gpio-sim (CONFIG_GPIO_SIM is not set); the chip
+# here is QEMU virt's emulated PL061 controller, a real kernel driver behind the GPIO
+# character device. democap drives its line 2 as the status LED; debugfs shows the line's
+# value.
+if modprobe gpio-sim 2>/dev/null; then say "gpio-sim: loaded"; else say "gpio-sim: not in this kernel ($(grep -h '^# CONFIG_GPIO_SIM' /boot/config-"$(uname -r)" || echo no config))"; fi
+say "gpio chips: $(gpiodetect | tr '\n' ';')"
+mountpoint -q /sys/kernel/debug || mount -t debugfs none /sys/kernel/debug
+# Sampled with bash builtins only (no process per sample: under emulation a fork costs
+# tens of ms), for 4 s by EPOCHREALTIME.
+changes=0; last=""; lit=0; n=0
+t0=${EPOCHREALTIME/./}
+while (( ${EPOCHREALTIME/./} - t0 < 4000000 )); do
+    mapfile -t lines < /sys/kernel/debug/gpio
+    v=""
+    for l in "${lines[@]}"; do
+        [[ $l == *democap-status-led* ]] && { [[ $l == *" out hi"* ]] && v=hi || v=lo; }
+    done
+    [[ -n $last && $v != "$last" ]] && changes=$((changes + 1))
+    [[ $v == hi ]] && lit=$((lit + 1))
+    last=$v; n=$((n + 1))
+done
+state=$(journalctl -u democap.service -o cat | grep -o 'state [a-z]* -> [a-z]*' | tail -1)
+say "status LED: $(grep democap-status-led /sys/kernel/debug/gpio | tr -s ' ' | head -1); lit in $lit of $n samples over 4 s, $changes switches (ok: 0, degraded: ~8, error: ~40); democap said: $state"
+say "democap /status: state=$(sed -n 's/.*"state":"\([a-z]*\)".*/\1/p' /tmp/status.json 2>/dev/null) $(grep -o '"led":"[^"]*"' /tmp/status.json 2>/dev/null) $(grep -o '"calibration":"[^"]*"' /tmp/status.json 2>/dev/null | cut -c1-90)"
+
+# A reload as `systemctl reload democap` does it (the unit's ExecReload: SIGHUP): the
+# stream goes on, the journal says what was applied.
+systemctl reload democap.service
+sleep 5
+say "reload: democap.service $(systemctl is-active democap.service), NRestarts=$(systemctl show -p NRestarts --value democap.service); democap said: $(journalctl -u democap.service -o cat | grep 'reload' | tail -1 | cut -c1-200)"
+
+# The real gpiod trigger and LED paths against the kernel's GPIO character device: the
+# board crate's chip tests (ignored where no chip exists), cross-built for aarch64.
+for t in /opt/democap-tests/gpio_trigger-*; do
+    if DEMOCAP_GPIO_CHIP="$GPIO_LABEL" DEMOCAP_GPIO_TOLERANCE_MS=$TOLERANCE_MS "$t" --include-ignored --test-threads 1 > /tmp/gpio.log 2>&1; then
+        say "gpiod tests (pulse timing within $TOLERANCE_MS ms under emulation): $(grep -E '^test result' /tmp/gpio.log)"
+    else
+        say "gpiod tests FAILED: $(tr '\n' ' ' < /tmp/gpio.log | tail -c 1500)"
+    fi
+done
+
+# V4L2: vivid's virtual capture device, streamed by mmap.
+if modprobe vivid n_devs=1 node_types=0x1 2>/tmp/vivid.err; then
+    sleep 1
+    node=$(for d in /sys/class/video4linux/video*; do
+        [ "$(cat "$d/name")" = "vivid-000-vid-cap" ] && echo "/dev/$(basename "$d")"; done | head -1)
+    if [ -n "$node" ]; then
+        if v4l2-ctl -d "$node" --set-fmt-video=width=640,height=480 --stream-mmap=4 \
+            --stream-count=30 --stream-to=/tmp/v4l2.raw > /tmp/v4l2.log 2>&1; then
+            say "vivid: $node streamed 30 frames by mmap ($(stat -c %s /tmp/v4l2.raw) bytes) with v4l2-ctl"
+        else
+            say "vivid: $node streaming FAILED: $(tail -c 400 /tmp/v4l2.log)"
+        fi
+        if [ -x /usr/bin/democap-v4l2-probe ]; then
+            say "democap V4L2: $(/usr/bin/democap-v4l2-probe "$node" 2>&1 | tail -1)"
+        fi
+    else
+        say "vivid: loaded, but no capture node found"
+    fi
+else
+    say "vivid: cannot load: $(cat /tmp/vivid.err)"
+fi
+say "done"
