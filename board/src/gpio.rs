@@ -24,6 +24,9 @@ pub enum GpioError {
     /// No GPIO chip with this label.
     NoChip {
         label: String,
+        /// Chips that exist but could not be opened, with why (a permission problem shows
+        /// here, not as a missing chip).
+        unopened: Vec<String>,
     },
     /// The line could not be requested (busy: another consumer holds it; or absent).
     Line {
@@ -40,10 +43,21 @@ pub enum GpioError {
 impl fmt::Display for GpioError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::NoChip { label } => write!(
-                f,
-                "no GPIO chip labelled '{label}' (check the board profile with gpiodetect)"
-            ),
+            Self::NoChip { label, unopened } => {
+                write!(
+                    f,
+                    "no GPIO chip labelled '{label}' (check the board profile with gpiodetect)"
+                )?;
+                if !unopened.is_empty() {
+                    write!(
+                        f,
+                        "; could not open {}: the service user needs the gpio group \
+                         (udev rule 99-democap.rules, SupplementaryGroups=gpio)",
+                        unopened.join(", ")
+                    )?;
+                }
+                Ok(())
+            }
             Self::Line { line, message } => write!(
                 f,
                 "cannot use GPIO line {line} ({message}); is another program holding it?"
@@ -68,15 +82,18 @@ impl Error for GpioError {
 
 /// The first GPIO chip whose label is `label`.
 pub fn find_chip(label: &str) -> Result<gpiod::Chip, GpioError> {
-    let no_chip = || GpioError::NoChip {
+    let mut unopened = Vec::new();
+    for path in gpiod::Chip::list_devices().unwrap_or_default() {
+        match gpiod::Chip::new(&path) {
+            Ok(chip) if chip.label() == label => return Ok(chip),
+            Ok(_) => {}
+            Err(e) => unopened.push(format!("{} ({e})", path.display())),
+        }
+    }
+    Err(GpioError::NoChip {
         label: label.to_string(),
-    };
-    let paths = gpiod::Chip::list_devices().map_err(|_| no_chip())?;
-    paths
-        .into_iter()
-        .filter_map(|p| gpiod::Chip::new(p).ok())
-        .find(|c| c.label() == label)
-        .ok_or_else(no_chip)
+        unopened,
+    })
 }
 
 /// Pulses on absolute deadlines.

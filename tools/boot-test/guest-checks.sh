@@ -44,6 +44,16 @@ systemctl reload democap.service
 sleep 5
 say "reload: democap.service $(systemctl is-active democap.service), NRestarts=$(systemctl show -p NRestarts --value democap.service); democap said: $(journalctl -u democap.service -o cat | grep 'reload' | tail -1 | cut -c1-200)"
 
+# A device permission problem: a user outside the gpio group asks for the LED line. The
+# box must say which device it could not open and what fixes it, and still run.
+out=$(cd /tmp && runuser -u nobody -- /usr/bin/democap run --frames 2 --model off --udp off \
+    --http off --discovery off --status-led "$GPIO_LABEL:5" 2>&1)
+if echo "$out" | grep -q "could not open /dev/gpiochip0.*gpio group"; then
+    say "permission: $(echo "$out" | grep -o 'status LED unavailable.*' | cut -c1-220)"
+else
+    say "permission FAILED: no device named: $(echo "$out" | tail -c 400)"
+fi
+
 # The real gpiod trigger and LED paths against the kernel's GPIO character device: the
 # board crate's chip tests (ignored where no chip exists), cross-built for aarch64.
 for t in /opt/democap-tests/gpio_trigger-*; do

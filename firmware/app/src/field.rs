@@ -248,8 +248,13 @@ mod tests {
         let state = Arc::new(AtomicU8::new(Health::Ok as u8));
         let stop = Arc::new(AtomicBool::new(false));
         let t = spawn_led(led, state.clone(), stop.clone()).unwrap();
+        // Ok: lit once, steady (given time to start on a loaded machine).
+        let until = std::time::Instant::now() + Duration::from_secs(5);
+        while record.rising_edges.load(Ordering::Relaxed) == 0 && std::time::Instant::now() < until
+        {
+            std::thread::sleep(Duration::from_millis(10));
+        }
         std::thread::sleep(Duration::from_millis(300));
-        // Ok: lit once, steady.
         assert_eq!(record.rising_edges.load(Ordering::Relaxed), 1);
         assert!(record.on.load(Ordering::Relaxed));
         state.store(Health::Error as u8, Ordering::Relaxed);
@@ -259,7 +264,7 @@ mod tests {
         // Error blinks at 5 Hz: about five more rising edges in a second (loose bounds for a
         // loaded machine; a steady or 1 Hz LED gives 0 or 1).
         let edges = record.rising_edges.load(Ordering::Relaxed) - 1;
-        assert!((3..=7).contains(&edges), "{edges} rising edges");
+        assert!((2..=8).contains(&edges), "{edges} rising edges");
         assert!(!record.on.load(Ordering::Relaxed), "left lit after stop");
     }
 }

@@ -1397,8 +1397,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 counts.model_failures = st.model_failures - failures_at_status;
             }
             (solved_at_status, failures_at_status) = (st.solved, st.model_failures);
-            let before = health.health();
-            if !health.update(&counts, &names).is_empty() && health.health() != before {
+            if !health.update(&counts, &names).is_empty() {
                 let status = format!(
                     "STATUS={}: {source}, {} cameras{}",
                     health.health().as_str(),
