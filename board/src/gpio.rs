@@ -96,6 +96,21 @@ pub fn find_chip(label: &str) -> Result<gpiod::Chip, GpioError> {
     })
 }
 
+/// Requests `line` of `chip` as an output held low, in the name of `consumer`.
+fn request_output(
+    chip: &gpiod::Chip,
+    line: u32,
+    consumer: &str,
+) -> Result<gpiod::Lines<gpiod::Output>, GpioError> {
+    let opts = gpiod::Options::output([line])
+        .values([false])
+        .consumer(consumer);
+    chip.request_lines(opts).map_err(|e| GpioError::Line {
+        line,
+        message: e.to_string(),
+    })
+}
+
 /// Pulses on absolute deadlines.
 pub struct GpioTrigger {
     line: gpiod::Lines<gpiod::Output>,
@@ -129,13 +144,7 @@ impl GpioTrigger {
         if !(frame_rate_hz > 0.0 && frame_rate_hz <= 300.0) {
             return Err(GpioError::BadRate);
         }
-        let opts = gpiod::Options::output([line])
-            .values([false])
-            .consumer("democap-trigger");
-        let lines = chip.request_lines(opts).map_err(|e| GpioError::Line {
-            line,
-            message: e.to_string(),
-        })?;
+        let lines = request_output(chip, line, "democap-trigger")?;
         let clock = MonotonicClock;
         Ok(Self {
             line: lines,
@@ -211,13 +220,7 @@ impl fmt::Debug for GpioLed {
 impl GpioLed {
     /// Requests `line` of `chip` as an output, off.
     pub fn new(chip: &gpiod::Chip, line: u32) -> Result<Self, GpioError> {
-        let opts = gpiod::Options::output([line])
-            .values([false])
-            .consumer("democap-status-led");
-        let lines = chip.request_lines(opts).map_err(|e| GpioError::Line {
-            line,
-            message: e.to_string(),
-        })?;
+        let lines = request_output(chip, line, "democap-status-led")?;
         Ok(Self {
             line: lines,
             line_id: line,

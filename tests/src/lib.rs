@@ -77,3 +77,28 @@ pub fn percentile(values: &mut [f32], p: f32) -> f32 {
     let rank = ((p / 100.0) * (values.len() - 1) as f32).round() as usize;
     values[rank.min(values.len() - 1)]
 }
+
+/// A UDP port on localhost and a thread that decodes every datagram to it with `on_frame`
+/// until the stream stops for 5 s (the box's pose stream, in the loop tests).
+pub fn receive(
+    mut on_frame: impl FnMut(democap_core::wire::Datagram) + Send + 'static,
+) -> (u16, std::thread::JoinHandle<()>) {
+    let bound = std::net::UdpSocket::bind("127.0.0.1:0").and_then(|rx| {
+        rx.set_read_timeout(Some(std::time::Duration::from_secs(5)))?;
+        let port = rx.local_addr()?.port();
+        Ok((rx, port))
+    });
+    let (rx, port) = match bound {
+        Ok(b) => b,
+        Err(e) => panic!("a UDP port on localhost: {e}"),
+    };
+    let thread = std::thread::spawn(move || {
+        let mut buf = [0u8; 2048];
+        while let Ok(n) = rx.recv(&mut buf) {
+            if let Ok(d) = democap_core::wire::decode(&buf[..n]) {
+                on_frame(d);
+            }
+        }
+    });
+    (port, thread)
+}

@@ -7,35 +7,16 @@
 
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
 
-use std::net::UdpSocket;
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
-use std::time::Duration;
 
 use democap::RunArgs;
-use democap_core::wire::{Datagram, FLAG_INCOMPLETE, FLAG_NOT_SOLVED, decode};
+use democap_core::wire::{FLAG_INCOMPLETE, FLAG_NOT_SOLVED};
+use democap_tests::receive;
 
 const SETS: u64 = 100;
 
 /// The two loop runs take the same cores; one at a time keeps their timing honest.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-/// A UDP port on localhost and a thread that decodes every datagram to it with `on_frame`
-/// until the stream stops for 5 s.
-fn receive(mut on_frame: impl FnMut(Datagram) + Send + 'static) -> (u16, JoinHandle<()>) {
-    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
-    rx.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-    let port = rx.local_addr().unwrap().port();
-    let thread = std::thread::spawn(move || {
-        let mut buf = [0u8; 2048];
-        while let Ok(n) = rx.recv(&mut buf) {
-            if let Ok(d) = decode(&buf[..n]) {
-                on_frame(d);
-            }
-        }
-    });
-    (port, thread)
-}
 
 #[test]
 fn a_stalled_and_a_late_camera_are_marked_and_never_block_the_loop() {

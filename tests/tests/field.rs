@@ -6,30 +6,21 @@
 
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
 
-use std::net::UdpSocket;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
 use democap::RunArgs;
-use democap_core::wire::{FLAG_UNCALIBRATED, decode};
+use democap_core::wire::FLAG_UNCALIBRATED;
+use democap_tests::receive;
 
 #[test]
 fn without_its_calibration_file_the_box_streams_flagged_and_says_so() {
-    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
-    rx.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-    let port = rx.local_addr().unwrap().port();
     // frames, flagged uncalibrated
     let seen = Arc::new(Mutex::new((0u64, 0u64)));
     let s = seen.clone();
-    let receiver = std::thread::spawn(move || {
-        let mut buf = [0u8; 2048];
-        while let Ok(n) = rx.recv(&mut buf) {
-            if let Ok(d) = decode(&buf[..n]) {
-                let mut g = s.lock().unwrap();
-                g.0 += 1;
-                g.1 += (d.flags & FLAG_UNCALIBRATED != 0) as u64;
-            }
-        }
+    let (port, receiver) = receive(move |d| {
+        let mut g = s.lock().unwrap();
+        g.0 += 1;
+        g.1 += (d.flags & FLAG_UNCALIBRATED != 0) as u64;
     });
     let missing = std::env::temp_dir().join(format!(
         "democap-no-calibration-{}/calibration.toml",

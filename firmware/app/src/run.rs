@@ -1022,7 +1022,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let mut health = HealthMonitor::new(models.len());
     let led_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let mut sim_led = None;
-    let mut led_unavailable = None;
+    // What /status says of the LED (the simulated one reports its own state instead).
+    let mut led_shown = "off".to_string();
     let led_thread = match &led_choice {
         LedChoice::Off => None,
         LedChoice::Sim => {
@@ -1034,23 +1035,25 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         LedChoice::Gpio { chip_label, line } => match democap_board::gpio::find_chip(chip_label)
             .and_then(|chip| democap_board::gpio::GpioLed::new(&chip, *line))
         {
-            Ok(led) => Some(spawn_led(led, health.state.clone(), led_stop.clone())),
+            Ok(led) => {
+                led_shown = format!("gpio {chip_label}:{line}");
+                Some(spawn_led(led, health.state.clone(), led_stop.clone()))
+            }
             Err(e) => {
                 let why = format!(
                     "unavailable ({e}); running without it: fix output.status_led \
                      ({chip_label}:{line})"
                 );
                 eprintln!("democap: status LED {why}");
-                led_unavailable = Some(why);
+                led_shown = why;
                 None
             }
         },
     }
     .transpose()
     .map_err(|e| AppError::Internal(format!("cannot start the LED thread: {e}")))?;
-    let led_text = |sim: &Option<Arc<democap_sim::LedRecord>>| match (&led_choice, sim) {
-        _ if led_unavailable.is_some() => led_unavailable.clone().unwrap_or_default(),
-        (LedChoice::Sim, Some(r)) => format!(
+    let led_text = |sim: &Option<Arc<democap_sim::LedRecord>>| match sim {
+        Some(r) => format!(
             "sim: {}, {} switches",
             if r.on.load(Ordering::Relaxed) {
                 "lit"
@@ -1059,8 +1062,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             },
             r.switches.load(Ordering::Relaxed)
         ),
-        (LedChoice::Gpio { chip_label, line }, _) => format!("gpio {chip_label}:{line}"),
-        _ => "off".to_string(),
+        None => led_shown.clone(),
     };
     let (mut reloads, mut reloads_refused, mut last_reload) = (0u64, 0u64, String::new());
     let (mut solved_at_status, mut failures_at_status) = (0u64, 0u64);
@@ -1259,58 +1261,53 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         }
         total += 1;
         if reload_requested.swap(false, Ordering::Relaxed) {
-            let role_before = if total > WARM_UP_FRAMES {
-                Role::Hot
-            } else {
-                Role::Other
-            };
-            set_role(Role::Other);
-            let _ = notifier.notify(
-                format!("RELOADING=1\nMONOTONIC_USEC={}", clock.now_nanos() / 1000).as_bytes(),
-            );
-            match prepare_reload(cli, &settings, &live, &nominal_models) {
-                Ok(r) => {
-                    if let Some(c) = r.calibration {
-                        models = c.models;
-                        calibration_summary = c.summary;
-                        calibration_grades = c.grades;
-                        calibrated = c.calibrated;
-                        bump = BumpMonitor::new(models.clone());
-                        bump_said.clear();
-                    }
-                    if let Ok(mut g) = shared.output_swap.lock() {
-                        *g = Some(r.swap);
-                        shared.output_swap_ready.store(true, Ordering::Relaxed);
-                    }
-                    interval = Duration::from_secs_f64(r.live.status_interval_secs);
-                    next_status = next_status.min(Instant::now() + interval);
-                    live = r.live;
-                    reloads += 1;
-                    last_reload = format!(
-                        "applied: {}{}",
-                        if r.applied.is_empty() {
-                            "nothing changed".to_string()
-                        } else {
-                            r.applied.join("; ")
-                        },
-                        if r.restart.is_empty() {
-                            String::new()
-                        } else {
-                            format!(
-                                "; changed but needs a restart (systemctl restart democap): {}",
-                                r.restart.join(", ")
-                            )
+            with_role(Role::Other, || {
+                let _ = notifier.notify(
+                    format!("RELOADING=1\nMONOTONIC_USEC={}", clock.now_nanos() / 1000).as_bytes(),
+                );
+                match prepare_reload(cli, &settings, &live, &nominal_models) {
+                    Ok(r) => {
+                        if let Some(c) = r.calibration {
+                            models = c.models;
+                            calibration_summary = c.summary;
+                            calibration_grades = c.grades;
+                            calibrated = c.calibrated;
+                            bump = BumpMonitor::new(models.clone());
+                            bump_said.clear();
                         }
-                    );
+                        if let Ok(mut g) = shared.output_swap.lock() {
+                            *g = Some(r.swap);
+                            shared.output_swap_ready.store(true, Ordering::Relaxed);
+                        }
+                        interval = Duration::from_secs_f64(r.live.status_interval_secs);
+                        next_status = next_status.min(Instant::now() + interval);
+                        live = r.live;
+                        reloads += 1;
+                        last_reload = format!(
+                            "applied: {}{}",
+                            if r.applied.is_empty() {
+                                "nothing changed".to_string()
+                            } else {
+                                r.applied.join("; ")
+                            },
+                            if r.restart.is_empty() {
+                                String::new()
+                            } else {
+                                format!(
+                                    "; changed but needs a restart (systemctl restart democap): {}",
+                                    r.restart.join(", ")
+                                )
+                            }
+                        );
+                    }
+                    Err(e) => {
+                        reloads_refused += 1;
+                        last_reload = format!("refused, the running configuration stays: {e}");
+                    }
                 }
-                Err(e) => {
-                    reloads_refused += 1;
-                    last_reload = format!("refused, the running configuration stays: {e}");
-                }
-            }
-            eprintln!("democap: reload {last_reload}");
-            let _ = notifier.notify(b"READY=1");
-            set_role(role_before);
+                eprintln!("democap: reload {last_reload}");
+                let _ = notifier.notify(b"READY=1");
+            });
         }
         if total == 1 && notifier.is_active() {
             let _ = notifier.notify(b"READY=1");
@@ -1340,86 +1337,81 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         if now >= next_status || last_frame {
             // The status report allocates (strings for the line and /status) once per
             // interval; it is not part of the per-frame path the allocation test counts.
-            let role_before = if total >= WARM_UP_FRAMES {
-                Role::Hot
-            } else {
-                Role::Other
-            };
-            set_role(Role::Other);
-            let said = bump.messages();
-            if said != bump_said {
-                for m in said.iter().filter(|m| !bump_said.contains(m)) {
-                    eprintln!("democap: {m}");
+            with_role(Role::Other, || {
+                let said = bump.messages();
+                if said != bump_said {
+                    for m in said.iter().filter(|m| !bump_said.contains(m)) {
+                        eprintln!("democap: {m}");
+                    }
+                    bump_said = said;
                 }
-                bump_said = said;
-            }
-            let elapsed = (clock.now_nanos() - start) as f64 / 1e9;
-            let span = (now - last_status).as_secs_f64().max(1e-9);
-            // A copy of the solve side's counters (fixed size, no allocation under the lock).
-            let st = emit_stats.lock().map(|st| *st).unwrap_or_default();
-            let window = &st.latencies[..st.len];
-            let latency_max = st.max_nanos;
-            let p50 = percentile_ms(window, 0.5);
-            let p99 = percentile_ms(window, 0.99);
-            let processing = &st.processing[..st.len];
-            let (proc_p50, proc_p99) = (
-                percentile_ms(processing, 0.5),
-                percentile_ms(processing, 0.99),
-            );
-            let dropped = handoff.counters.dropped_oldest.load(Ordering::Relaxed);
-            let emitted_now = st.emitted - last_emitted;
-            let model_line = if solve_thread.is_some() {
-                format!(
-                    " processing p50={proc_p50:.2}ms p99={proc_p99:.2}ms out={:.1}/s model={:.2}ms err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
-                    emitted_now as f64 / span,
-                    st.model_nanos as f64 / st.solved.max(1) as f64 / 1e6,
-                    st.marker_error_mm_sum / st.error_frames.max(1) as f64,
-                    st.joint_error_mm_sum / st.error_frames.max(1) as f64,
-                    st.not_solved,
-                    dropped - last_dropped
-                )
-            } else {
-                String::new()
-            };
-            let mut counts = IntervalCounts {
-                frame_sets: acc.frames,
-                cameras: models.len(),
-                delivered: acc.per_camera_delivered,
-                calibrated,
-                camera_moved: !bump_said.is_empty(),
-                model_calls: 0,
-                model_failures: 0,
-                dropped: dropped - last_dropped,
-            };
-            if solve_thread.is_some() {
-                counts.model_calls =
-                    (st.solved - solved_at_status) + (st.model_failures - failures_at_status);
-                counts.model_failures = st.model_failures - failures_at_status;
-            }
-            (solved_at_status, failures_at_status) = (st.solved, st.model_failures);
-            if !health.update(&counts, &names).is_empty() {
-                let status = format!(
-                    "STATUS={}: {source}, {} cameras{}",
-                    health.health().as_str(),
-                    models.len(),
-                    crate::field::reason_names(health.reasons())
-                        .iter()
-                        .map(|r| format!("; {r}"))
-                        .collect::<String>()
+                let elapsed = (clock.now_nanos() - start) as f64 / 1e9;
+                let span = (now - last_status).as_secs_f64().max(1e-9);
+                // A copy of the solve side's counters (fixed size, no allocation under the lock).
+                let st = emit_stats.lock().map(|st| *st).unwrap_or_default();
+                let window = &st.latencies[..st.len];
+                let latency_max = st.max_nanos;
+                let p50 = percentile_ms(window, 0.5);
+                let p99 = percentile_ms(window, 0.99);
+                let processing = &st.processing[..st.len];
+                let (proc_p50, proc_p99) = (
+                    percentile_ms(processing, 0.5),
+                    percentile_ms(processing, 0.99),
                 );
-                let _ = notifier.notify(status.as_bytes());
-            }
-            last_emitted = st.emitted;
-            last_dropped = dropped;
-            if live.status_lines {
-                println!(
-                    "{}{model_line}",
-                    acc.line(elapsed, span, models.len(), (p50, p99))
-                );
-            }
-            // Publish without ever waiting for an HTTP client.
-            if let Ok(mut s) = shared.status.try_lock() {
-                *s = Status {
+                let dropped = handoff.counters.dropped_oldest.load(Ordering::Relaxed);
+                let emitted_now = st.emitted - last_emitted;
+                let model_line = if solve_thread.is_some() {
+                    format!(
+                        " processing p50={proc_p50:.2}ms p99={proc_p99:.2}ms out={:.1}/s model={:.2}ms err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
+                        emitted_now as f64 / span,
+                        st.model_nanos as f64 / st.solved.max(1) as f64 / 1e6,
+                        st.marker_error_mm_sum / st.error_frames.max(1) as f64,
+                        st.joint_error_mm_sum / st.error_frames.max(1) as f64,
+                        st.not_solved,
+                        dropped - last_dropped
+                    )
+                } else {
+                    String::new()
+                };
+                let mut counts = IntervalCounts {
+                    frame_sets: acc.frames,
+                    cameras: models.len(),
+                    delivered: acc.per_camera_delivered,
+                    calibrated,
+                    camera_moved: !bump_said.is_empty(),
+                    model_calls: 0,
+                    model_failures: 0,
+                    dropped: dropped - last_dropped,
+                };
+                if solve_thread.is_some() {
+                    counts.model_calls =
+                        (st.solved - solved_at_status) + (st.model_failures - failures_at_status);
+                    counts.model_failures = st.model_failures - failures_at_status;
+                }
+                (solved_at_status, failures_at_status) = (st.solved, st.model_failures);
+                if !health.update(&counts, &names).is_empty() {
+                    let status = format!(
+                        "STATUS={}: {source}, {} cameras{}",
+                        health.health().as_str(),
+                        models.len(),
+                        crate::field::reason_names(health.reasons())
+                            .iter()
+                            .map(|r| format!("; {r}"))
+                            .collect::<String>()
+                    );
+                    let _ = notifier.notify(status.as_bytes());
+                }
+                last_emitted = st.emitted;
+                last_dropped = dropped;
+                if live.status_lines {
+                    println!(
+                        "{}{model_line}",
+                        acc.line(elapsed, span, models.len(), (p50, p99))
+                    );
+                }
+                // Publish without ever waiting for an HTTP client.
+                if let Ok(mut s) = shared.status.try_lock() {
+                    *s = Status {
                     name: "democap".into(),
                     version: env!("CARGO_PKG_VERSION").into(),
                     source: source.into(),
@@ -1477,16 +1469,16 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     reloads,
                     last_reload: last_reload.clone(),
                 };
-            }
-            acc.errors_mm.clear();
-            let errors = std::mem::take(&mut acc.errors_mm);
-            acc = Interval {
-                errors_mm: errors,
-                ..Interval::default()
-            };
-            last_status = now;
-            next_status = now + interval;
-            set_role(role_before);
+                }
+                acc.errors_mm.clear();
+                let errors = std::mem::take(&mut acc.errors_mm);
+                acc = Interval {
+                    errors_mm: errors,
+                    ..Interval::default()
+                };
+                last_status = now;
+                next_status = now + interval;
+            });
         }
     }
     set_role(Role::Other);
