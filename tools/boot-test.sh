@@ -59,14 +59,18 @@ fi
 
 # 3. The aarch64 build: the binary and the board crate's GPIO chip tests.
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
+export BINDGEN_EXTRA_CLANG_ARGS_aarch64_unknown_linux_gnu="--sysroot=/usr/aarch64-linux-gnu"
 say "cross-building democap for $target"
 cargo build --locked -q -p democap --bin democap --target $target
-gpio_test=$(cargo test --locked -q -p democap-board --test gpio_trigger --target $target \
-    --no-run --message-format=json 2>/dev/null \
+# The board crate's kernel tests (GPIO chip, V4L2 node), run in the guest against its
+# kernel's drivers.
+kernel_tests=$(cargo test --locked -q -p democap-board --test gpio_trigger --test v4l2_node \
+    --target $target --no-run --message-format=json 2>/dev/null \
     | python3 -c 'import json,sys
 for l in sys.stdin:
     m=json.loads(l)
     if m.get("reason")=="compiler-artifact" and m.get("executable"): print(m["executable"])')
+[ "$(wc -w <<<"$kernel_tests")" = 2 ] || { say "FAILED: the kernel test binaries were not built"; exit 1; }
 
 # 4. What the Yocto recipe installs, into the guest; the guest's changes to the config.
 y=yocto/meta-democap/recipes-democap/democap/files
@@ -99,7 +103,9 @@ WatchdogSec=120s
 UNIT
 install -D -m 0755 tools/boot-test/guest-checks.sh "$rootfs/usr/local/bin/democap-boot-checks"
 rm -rf "$rootfs/opt/democap-tests"
-install -D -m 0755 "$gpio_test" "$rootfs/opt/democap-tests/$(basename "$gpio_test")"
+for t in $kernel_tests; do
+    install -D -m 0755 "$t" "$rootfs/opt/democap-tests/$(basename "$t")"
+done
 install -D -m 0644 /dev/stdin "$rootfs/etc/systemd/system/democap-boot-checks.service" <<'UNIT'
 [Unit]
 Description=democap boot test checks

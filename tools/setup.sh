@@ -11,6 +11,14 @@ fi
 rustup component list --installed | grep -q '^clippy' || rustup component add clippy
 rustup component list --installed | grep -q '^rustfmt' || rustup component add rustfmt
 
+# libclang and the kernel's V4L2 headers for the v4l crate's bindgen (board crate); rusb
+# builds its libusb from source with the C compiler.
+if ! ls /usr/lib/llvm-*/lib/libclang.so* /usr/lib/*/libclang*.so* >/dev/null 2>&1 \
+    || [ ! -f /usr/include/linux/videodev2.h ]; then
+    apt-get update -q >/dev/null
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q libclang-dev linux-libc-dev >/dev/null
+fi
+
 # Python for the golden-vector check of the NumPy reference and the independent readers of
 # the recorder's exports (tools/python/requirements.txt).
 if [ ! -x .venv/bin/python ]; then

@@ -113,6 +113,102 @@ impl<T: HwmTransport> Hwm<T> {
         )?;
         Ok(())
     }
+
+    /// The inter-camera sync mode the camera is in (0 default, 1 master, 2 slave).
+    pub fn sync_mode(&mut self) -> Result<u32, HwmError> {
+        let payload = self.call("GET_CAM_SYNC", opcode::GET_CAM_SYNC, [0; 4])?;
+        match payload {
+            [a, b, c, d, ..] => Ok(u32::from_le_bytes([*a, *b, *c, *d])),
+            [a, ..] => Ok(u32::from(*a)),
+            [] => Err(HwmError::Protocol {
+                command: "GET_CAM_SYNC",
+                error: D415Error::Short { needed: 1, got: 0 },
+            }),
+        }
+    }
+
+    /// A temperature in degrees Celsius (GTEMP, `sensor` as param1: 0 the laser driver,
+    /// 1 the ASIC in librealsense's numbering; not yet checked against a camera).
+    pub fn temperature_c(&mut self, sensor: u32) -> Result<i8, HwmError> {
+        let payload = self.call("GTEMP", opcode::GTEMP, [sensor, 0, 0, 0])?;
+        payload.first().map(|t| *t as i8).ok_or(HwmError::Protocol {
+            command: "GTEMP",
+            error: D415Error::Short { needed: 1, got: 0 },
+        })
+    }
+}
+
+/// HWM over the depth function's UVC extension unit (unit 3, selector 1) on its video node:
+/// works while uvcvideo owns the device and needs no USB permissions beyond the node's.
+#[derive(Debug)]
+pub struct XuTransport {
+    node: std::path::PathBuf,
+    file: std::fs::File,
+    buf: Box<[u8; HWM_MAX_BYTES]>,
+}
+
+/// The extension unit and selector of the HWM transport.
+pub const HWM_XU_UNIT: u8 = 3;
+pub const HWM_XU_SELECTOR: u8 = 1;
+
+impl XuTransport {
+    pub fn open(node: &std::path::Path) -> Result<Self, String> {
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(node)
+            .map_err(|e| format!("{}: open: {e}", node.display()))?;
+        Ok(Self {
+            node: node.to_path_buf(),
+            file,
+            buf: Box::new([0; HWM_MAX_BYTES]),
+        })
+    }
+}
+
+fn xu_error(node: &std::path::Path, what: &str, e: &std::io::Error) -> TransportError {
+    match e.raw_os_error() {
+        Some(libc::ENODEV | libc::ENXIO | libc::ESHUTDOWN) => TransportError::Disconnected,
+        Some(libc::ETIMEDOUT) => TransportError::Timeout,
+        Some(libc::ENOTTY | libc::EINVAL | libc::ENOENT) => TransportError::Other(format!(
+            "{}: {what}: {e} (not a D415 depth node: no HWM extension unit)",
+            node.display()
+        )),
+        _ => TransportError::Other(format!("{}: {what}: {e}", node.display())),
+    }
+}
+
+impl HwmTransport for XuTransport {
+    fn exchange(&mut self, request: &[u8], reply: &mut [u8]) -> Result<usize, TransportError> {
+        use std::os::fd::AsRawFd;
+        let fd = self.file.as_raw_fd();
+        let n = request.len().min(HWM_MAX_BYTES);
+        self.buf.fill(0);
+        self.buf[..n].copy_from_slice(&request[..n]);
+        crate::kernel::xu_query(
+            fd,
+            HWM_XU_UNIT,
+            HWM_XU_SELECTOR,
+            crate::kernel::uvc_query::SET_CUR,
+            &mut self.buf[..],
+        )
+        .map_err(|e| xu_error(&self.node, "HWM request (XU SET_CUR)", &e))?;
+        self.buf.fill(0);
+        crate::kernel::xu_query(
+            fd,
+            HWM_XU_UNIT,
+            HWM_XU_SELECTOR,
+            crate::kernel::uvc_query::GET_CUR,
+            &mut self.buf[..],
+        )
+        .map_err(|e| xu_error(&self.node, "HWM reply (XU GET_CUR)", &e))?;
+        let got = democap_core::d415::xu_reply(&self.buf[..]).map_err(|e| {
+            TransportError::Other(format!("{}: garbled HWM reply: {e:?}", self.node.display()))
+        })?;
+        let m = got.len().min(reply.len());
+        reply[..m].copy_from_slice(&got[..m]);
+        Ok(m)
+    }
 }
 
 /// Replays recorded replies in order and records the requests (tests, and replaying a
@@ -134,6 +230,13 @@ impl HwmTransport for FakeTransport {
         reply[..n].copy_from_slice(&r[..n]);
         Ok(n)
     }
+}
+
+/// The oldest firmware with inter-camera sync slave mode (d415.md).
+pub const MIN_SLAVE_FIRMWARE: [u8; 4] = [5, 9, 15, 1];
+
+fn dotted(f: [u8; 4]) -> String {
+    format!("{}.{}.{}.{}", f[0], f[1], f[2], f[3])
 }
 
 /// Where a camera is in its life.
@@ -185,10 +288,37 @@ impl Device {
     pub fn configure<T: HwmTransport>(&mut self, hwm: &mut Hwm<T>, width: u16, height: u16) {
         let result = (|| {
             let info = hwm.device_info()?;
+            if info.firmware < MIN_SLAVE_FIRMWARE {
+                return Ok(Err(format!(
+                    "firmware {} is older than {}, the first with inter-camera sync slave mode: \
+                     update it with Intel's firmware tool",
+                    dotted(info.firmware),
+                    dotted(MIN_SLAVE_FIRMWARE)
+                )));
+            }
             let table = hwm.depth_calibration()?;
             hwm.set_slave()?;
-            Ok::<_, HwmError>((info, table))
+            let mode = hwm.sync_mode()?;
+            if mode != sync_mode::SLAVE {
+                return Ok(Err(format!(
+                    "the camera did not take slave sync mode (it reports mode {mode})"
+                )));
+            }
+            Ok::<_, HwmError>(Ok((info, table)))
         })();
+        let result = match result {
+            Ok(Err(reason)) => {
+                self.set(
+                    DeviceState::Failed {
+                        reason: reason.clone(),
+                    },
+                    format!("failed: {reason}"),
+                );
+                return;
+            }
+            Ok(Ok(v)) => Ok(v),
+            Err(e) => Err(e),
+        };
         match result {
             Ok((info, table)) if table.intrinsics(width, height).is_some() => {
                 let f = info.firmware;

@@ -5,8 +5,8 @@
 //! the app's LED thread in the pattern `democap_core::health::led_on` gives.
 //!
 //! Not exercised on this machine (no GPIO chip here); `tests/gpio_trigger.rs` runs against a
-//! kernel `gpio-sim` chip where the environment provides one (the field issue's emulated
-//! boot), and is ignored elsewhere.
+//! kernel GPIO chip where the environment provides one (the boot test's emulated PL061), and
+//! is ignored elsewhere. [`LoopbackMonitor`] reads the trigger back on a wired input line.
 
 use std::fmt;
 
@@ -235,5 +235,182 @@ impl StatusLed for GpioLed {
         self.line.set_values([on]).map_err(|e| GpioError::Write {
             message: e.to_string(),
         })
+    }
+}
+
+/// The trigger's timing as seen on a loop-back input line: each rising edge's interval from
+/// the one before, against the nominal period.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Jitter {
+    pub edges: u64,
+    /// Intervals longer than 1.5 periods: a pulse the trigger skipped or the input missed.
+    pub gaps: u64,
+    /// |interval - period| percentiles over the last [`JITTER_WINDOW`] intervals, µs.
+    pub p50_micros: f64,
+    pub p99_micros: f64,
+    pub max_micros: f64,
+}
+
+impl fmt::Display for Jitter {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} edges, period jitter p50 {:.1} us, p99 {:.1} us, max {:.1} us, {} gaps",
+            self.edges, self.p50_micros, self.p99_micros, self.max_micros, self.gaps
+        )
+    }
+}
+
+/// Intervals kept for the percentiles.
+pub const JITTER_WINDOW: usize = 1024;
+
+/// The edge-interval statistics (pure; fed by [`LoopbackMonitor`] or a test).
+#[derive(Clone, Debug)]
+pub struct JitterWindow {
+    period_nanos: u64,
+    errors_nanos: Box<[u64; JITTER_WINDOW]>,
+    len: usize,
+    next: usize,
+    last_edge: Option<u64>,
+    edges: u64,
+    gaps: u64,
+}
+
+impl JitterWindow {
+    pub fn new(frame_rate_hz: f32) -> Self {
+        Self {
+            period_nanos: (1e9 / f64::from(frame_rate_hz.max(1e-3))) as u64,
+            errors_nanos: Box::new([0; JITTER_WINDOW]),
+            len: 0,
+            next: 0,
+            last_edge: None,
+            edges: 0,
+            gaps: 0,
+        }
+    }
+
+    /// One rising edge at `time_nanos` (monotonic).
+    pub fn edge(&mut self, time_nanos: u64) {
+        self.edges += 1;
+        if let Some(last) = self.last_edge.replace(time_nanos) {
+            let interval = time_nanos.saturating_sub(last);
+            if interval > self.period_nanos * 3 / 2 {
+                self.gaps += 1;
+                return;
+            }
+            self.errors_nanos[self.next] = interval.abs_diff(self.period_nanos);
+            self.next = (self.next + 1) % JITTER_WINDOW;
+            self.len = (self.len + 1).min(JITTER_WINDOW);
+        }
+    }
+
+    pub fn summary(&self) -> Jitter {
+        let mut sorted: Vec<u64> = self.errors_nanos[..self.len].to_vec();
+        sorted.sort_unstable();
+        let at = |p: f64| {
+            if sorted.is_empty() {
+                0.0
+            } else {
+                let i = ((sorted.len() - 1) as f64 * p).round() as usize;
+                sorted[i.min(sorted.len() - 1)] as f64 / 1000.0
+            }
+        };
+        Jitter {
+            edges: self.edges,
+            gaps: self.gaps,
+            p50_micros: at(0.5),
+            p99_micros: at(0.99),
+            max_micros: sorted.last().map_or(0.0, |m| *m as f64 / 1000.0),
+        }
+    }
+}
+
+/// Watches the loop-back input line (the board profile's `loopback_line`, wired to the
+/// trigger output) with the kernel's edge events, on a thread of its own. The kernel stamps
+/// each edge with CLOCK_MONOTONIC.
+///
+/// The thread blocks reading the next edge: dropping the monitor stops it at the next edge
+/// (the trigger's next pulse), or with the process.
+#[derive(Debug)]
+pub struct LoopbackMonitor {
+    window: std::sync::Arc<std::sync::Mutex<JitterWindow>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    pub line: u32,
+}
+
+impl LoopbackMonitor {
+    pub fn start(chip: &gpiod::Chip, line: u32, frame_rate_hz: f32) -> Result<Self, GpioError> {
+        let opts = gpiod::Options::input([line])
+            .edge(gpiod::EdgeDetect::Rising)
+            .consumer("democap-loopback");
+        let mut lines: gpiod::Lines<gpiod::Input> =
+            chip.request_lines(opts).map_err(|e| GpioError::Line {
+                line,
+                message: e.to_string(),
+            })?;
+        let window = std::sync::Arc::new(std::sync::Mutex::new(JitterWindow::new(frame_rate_hz)));
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (w, s) = (window.clone(), stop.clone());
+        std::thread::Builder::new()
+            .name("democap-loopback".into())
+            .spawn(move || {
+                while !s.load(std::sync::atomic::Ordering::Relaxed) {
+                    match lines.read_event() {
+                        Ok(event) => {
+                            if let Ok(mut w) = w.lock() {
+                                w.edge(event.time.as_nanos() as u64);
+                            }
+                        }
+                        Err(_) => break,
+                    }
+                }
+            })
+            .map_err(|e| GpioError::Line {
+                line,
+                message: format!("cannot start the loop-back thread: {e}"),
+            })?;
+        Ok(Self { window, stop, line })
+    }
+
+    pub fn jitter(&self) -> Jitter {
+        self.window.lock().map(|w| w.summary()).unwrap_or_default()
+    }
+}
+
+impl Drop for LoopbackMonitor {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn jitter_percentiles_and_gaps_from_edge_times() {
+        let mut w = JitterWindow::new(100.0); // 10 ms period
+        let mut t = 1_000_000_000u64;
+        // 100 intervals: 98 of exactly 10 ms, one 40 us long, one 200 us short.
+        for i in 0..100u64 {
+            w.edge(t);
+            t += match i {
+                10 => 10_040_000,
+                50 => 9_800_000,
+                _ => 10_000_000,
+            };
+        }
+        // A missed pulse: 20 ms gap.
+        t += 10_000_000;
+        w.edge(t);
+        let j = w.summary();
+        assert_eq!(j.edges, 101);
+        assert_eq!(j.gaps, 1);
+        assert_eq!(j.p50_micros, 0.0);
+        assert_eq!(j.max_micros, 200.0);
+        assert!(j.p99_micros >= 40.0, "{j}");
+        assert!(j.to_string().contains("101 edges"));
+        assert_eq!(JitterWindow::new(90.0).summary(), Jitter::default());
     }
 }

@@ -2,21 +2,30 @@
 //! that the simulator (`democap-sim`) implements too; the pipeline never knows which it has.
 //!
 //! - [`MonotonicClock`]: the host's `CLOCK_MONOTONIC` ([`democap_core::ports::Clock`]).
-//! - [`d415`]: the hardware-monitor client over a transport trait (with a replaying fake)
-//!   and the per-camera device state machine.
-//! - [`usb`]: finding the D415s through sysfs (port path, serial, speed, video nodes).
+//! - [`d415`]: the hardware-monitor client over a transport trait (bulk via rusb, the UVC
+//!   extension unit, a replaying fake) and the per-camera device state machine.
+//! - [`usb`]: finding the D415s through sysfs and libusb (port path, serial, speed, video
+//!   nodes), the bulk transport, hot-plug ([`usb::BusWatcher`]).
+//! - [`v4l2`]: the depth function's nodes, mmap streaming and controls; [`v4l2::D415Camera`],
+//!   the `CameraSource` of a real camera.
+//! - [`kernel`]: the raw ioctls and mappings behind [`v4l2`] (the crate's only `unsafe`).
+//! - [`bringup`]: one camera from the bus to streaming.
 //! - [`profile`]: board profiles (GPIO chip and lines, USB 3 controllers).
-//! - [`gpio`]: the hardware trigger on a GPIO line (gpiod), absolute deadlines.
+//! - [`gpio`]: the hardware trigger on a GPIO line (gpiod), absolute deadlines; the status
+//!   LED; the loop-back jitter measurement.
 //!
-//! Still to come with the devices issue: the rusb transport, V4L2 streaming behind
-//! `CameraSource`, and the trigger's loop-back jitter measurement.
+//! None of this has met a real D415 yet: each piece is tested against fixtures, fakes, and
+//! where the environment has them the kernel's vivid and GPIO drivers (the boot test).
 
+pub mod bringup;
 pub mod d415;
 pub mod gpio;
+pub mod kernel;
 pub mod profile;
 pub mod realtime;
 pub mod systemd;
 pub mod usb;
+pub mod v4l2;
 
 use democap_core::ports::Clock;
 use rustix::time::{ClockId, clock_gettime};

@@ -43,6 +43,8 @@ fn good_session() -> FakeTransport {
     f.replies
         .push_back(reply(opcode::GETINTCAL, &table25(false)));
     f.replies.push_back(reply(opcode::SET_CAM_SYNC, &[]));
+    f.replies
+        .push_back(reply(opcode::GET_CAM_SYNC, &2u32.to_le_bytes()));
     f
 }
 
@@ -56,9 +58,11 @@ fn arrival_configuration_streaming_loss_and_return() {
     };
     assert_eq!(info.firmware, [5, 16, 0, 1]);
     assert!((table.baseline_mm - 55.0).abs() < 1e-4);
-    // The three requests went out byte-exact: GVD, GETINTCAL 25, SET_CAM_SYNC slave.
+    // The four requests went out byte-exact: GVD, GETINTCAL 25, SET_CAM_SYNC slave, and
+    // GET_CAM_SYNC to check the camera took it.
     let sent = &hwm.transport().requests;
-    assert_eq!(sent.len(), 3);
+    assert_eq!(sent.len(), 4);
+    assert_eq!(&sent[3][..8], &[0x14, 0, 0xab, 0xcd, 0x6a, 0, 0, 0]);
     assert_eq!(
         &sent[1][..12],
         &[0x14, 0, 0xab, 0xcd, 0x15, 0, 0, 0, 25, 0, 0, 0]
@@ -119,6 +123,30 @@ fn bad_replies_fail_the_camera_with_the_reason() {
     let mut d = Device::arrived("2-1.8");
     d.configure(&mut Hwm::new(f), 848, 480);
     assert!(matches!(d.state, DeviceState::Lost { .. }));
+    // Firmware too old for slave mode: refused by name, before any other command.
+    let mut f = FakeTransport::default();
+    let mut old = gvd();
+    old[12..16].copy_from_slice(&[0, 14, 8, 5]); // stored last part first: 5.8.14.0
+    f.replies.push_back(reply(opcode::GVD, &old));
+    let mut d = Device::arrived("2-1.10");
+    d.configure(&mut Hwm::new(f), 848, 480);
+    assert!(
+        matches!(&d.state, DeviceState::Failed { reason } if reason.contains("firmware 5.8.14.0 is older than 5.9.15.1")),
+        "{:?}",
+        d.state
+    );
+    // Slave mode not taken.
+    let mut f = good_session();
+    f.replies.pop_back();
+    f.replies
+        .push_back(reply(opcode::GET_CAM_SYNC, &0u32.to_le_bytes()));
+    let mut d = Device::arrived("2-1.11");
+    d.configure(&mut Hwm::new(f), 848, 480);
+    assert!(
+        matches!(&d.state, DeviceState::Failed { reason } if reason.contains("did not take slave sync mode (it reports mode 0)")),
+        "{:?}",
+        d.state
+    );
     // No answer at all.
     let mut d = Device::arrived("2-1.9");
     d.configure(&mut Hwm::new(FakeTransport::default()), 848, 480);

@@ -72,3 +72,25 @@ fn the_status_led_switches_its_line_on_a_real_chip() {
     };
     assert_eq!(busy.kind(), ErrorKind::Busy, "{busy}");
 }
+
+#[test]
+#[ignore = "needs a gpio-sim chip (set DEMOCAP_GPIO_CHIP to its label)"]
+fn the_loopback_line_takes_edge_events_on_a_real_chip() {
+    use democap_board::gpio::{GpioLed, LoopbackMonitor};
+    let label = std::env::var("DEMOCAP_GPIO_CHIP").unwrap();
+    let chip = find_chip(&label).unwrap();
+    // (Line 4: on QEMU's virt machine line 3 of the PL061 is the power button's.) The input
+    // with rising-edge events is granted by the kernel; with nothing wired to it
+    // no edge arrives (on a board the trigger output is wired back to it).
+    let monitor = LoopbackMonitor::start(&chip, 4, 90.0).unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    assert_eq!(monitor.jitter().edges, 0);
+    let info = chip.line_info(4).unwrap();
+    assert_eq!(info.consumer, "democap-loopback");
+    // Taken: the next user of the line is told, by line number.
+    let Err(busy) = GpioLed::new(&chip, 4) else {
+        panic!("the loop-back line was requested twice")
+    };
+    assert_eq!(busy.kind(), ErrorKind::Busy, "{busy}");
+    assert!(busy.to_string().contains("line 4"), "{busy}");
+}

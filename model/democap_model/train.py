@@ -84,6 +84,9 @@ def main(argv=None):
     ap.add_argument("--val-every", type=int, default=1000)
     ap.add_argument("--val-samples", type=int, default=1024)
     ap.add_argument("--checkpoint-every", type=int, default=250)
+    ap.add_argument("--init", type=pathlib.Path, default=None,
+                    help="start from this checkpoint's weights (same network), with a new optimizer "
+                         "and schedule: a longer run that builds on a finished one")
     ap.add_argument("--max-minutes", type=float, default=0.0,
                     help="stop (with a checkpoint) after this much wall time in this process")
     args = ap.parse_args(argv)
@@ -133,6 +136,18 @@ def main(argv=None):
         torch.set_rng_state(state["torch_rng"])
         step, best, wall_before = state["step"], state["best"], state.get("wall_s", 0.0)
         print(f"train: resuming {latest} at step {step}", file=sys.stderr)
+    elif args.init is not None:
+        if not args.init.is_file():
+            print(f"train: --init {args.init}: no such checkpoint", file=sys.stderr)
+            return 66
+        state = torch.load(str(args.init), map_location=device, weights_only=False)
+        if state.get("config") != cfg.to_dict():
+            print(f"train: --init {args.init} holds another network ({state.get('config')}, "
+                  f"this run: {cfg.to_dict()})", file=sys.stderr)
+            return 65
+        net.load_state_dict(state["model"])
+        print(f"train: starting from the weights of {args.init} (its step {state['step']})",
+              file=sys.stderr)
     params, macs = count_macs(cfg)
     val_idx = np.sort(np.random.default_rng(12345).choice(len(val), size=min(args.val_samples, len(val)),
                                                           replace=False))

@@ -202,6 +202,32 @@ class Training(unittest.TestCase):
             self.assertEqual(train.main(common[:-8] + ["--width", "12", "--steps", "6", "--batch", "2",
                                                      "--threads", "1"]), 65)
 
+    def test_a_new_run_starts_from_another_runs_weights(self):
+        from democap_model import train
+        with tempfile.TemporaryDirectory() as t:
+            tr = write_split(t, split="train")
+            va = write_split(t, split="val", seed=1)
+            first, second = pathlib.Path(t) / "a", pathlib.Path(t) / "b"
+            common = ["--train", str(tr), "--val", str(va), "--width", "8", "--batch", "2",
+                      "--val-every", "2", "--val-samples", "4", "--threads", "1"]
+            self.assertEqual(train.main(common + ["--out", str(first), "--steps", "2"]), 0)
+            done = torch.load(first / "latest.pt", weights_only=False)
+            # Zero steps of the new run: its checkpoint holds exactly the weights it started from.
+            self.assertEqual(train.main(common + ["--out", str(second), "--steps", "4",
+                                                  "--init", str(first / "latest.pt"),
+                                                  "--max-minutes", "1e-9"]), 0)
+            started = torch.load(second / "latest.pt", weights_only=False)
+            self.assertEqual(started["step"], 1)
+            self.assertEqual(started["args"]["steps"], 4)
+            moved = max(float((started["model"][k] - done["model"][k]).abs().max()) for k in done["model"])
+            self.assertLess(moved, 0.05)  # one small step away, not a fresh initialisation
+            # A missing checkpoint and another network are refused by name.
+            self.assertEqual(train.main(common + ["--out", str(pathlib.Path(t) / "c"), "--steps", "2",
+                                                  "--init", str(pathlib.Path(t) / "none.pt")]), 66)
+            self.assertEqual(train.main(common[:-8] + ["--width", "12", "--batch", "2", "--threads", "1",
+                                                       "--out", str(pathlib.Path(t) / "d"), "--steps", "2",
+                                                       "--init", str(first / "latest.pt")]), 65)
+
     def test_training_refuses_the_test_split_for_choosing(self):
         from democap_model import train
         with tempfile.TemporaryDirectory() as t:

@@ -3,7 +3,8 @@
 //! flagged incomplete with those cameras marked in the frame; a late camera's frames are
 //! dropped as late when they finally arrive, and the other cameras' data still flows. A
 //! model call that fails costs that one frame: sent flagged not solved, counted, and the
-//! next frame is solved again.
+//! next frame is solved again. A camera unplugged mid-run is marked lost in every frame
+//! while it is gone, said once in the log, and rejoins without a restart.
 
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
 
@@ -117,12 +118,89 @@ fn a_failing_model_call_is_flagged_counted_and_the_loop_goes_on() {
 }
 
 #[test]
+fn a_camera_unplugged_mid_run_is_lost_then_rejoins_without_a_restart() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    const SETS: u64 = 180;
+    // frames; camera 2 lost (status 4) and ok (status 0) before and after; camera 0 ok.
+    let seen = Arc::new(Mutex::new((0u64, 0u64, [0u64; 2], 0u64, false)));
+    let c = seen.clone();
+    let (port, receiver) = receive(move |d| {
+        let status = |id: u8| d.frame.cameras.iter().find(|c| c.camera_id == id);
+        let mut n = c.lock().unwrap();
+        n.0 += 1;
+        if status(2).is_some_and(|c| c.status == 4) {
+            n.1 += 1;
+            n.4 = true;
+        }
+        if status(2).is_some_and(|c| c.status == 0 && c.observations > 0) {
+            let after = n.4 as usize;
+            n.2[after] += 1;
+        }
+        n.3 += status(0).is_some_and(|c| c.status == 0) as u64;
+    });
+    let args = RunArgs {
+        frames: Some(SETS),
+        model: "off".into(),
+        udp: format!("127.0.0.1:{port}"),
+        http: "off".into(),
+        discovery: "off".into(),
+        set_deadline_ms: Some(200.0),
+        // Camera 2 is unplugged after 30 frames and comes back 2 s later (~60 sets at 30 Hz).
+        sim_fault: vec!["cam2:unplug@30+2000".into()],
+        status_interval_secs: 0.5,
+        ..RunArgs::default()
+    };
+    let report = democap::run::run_with_report(&args).unwrap();
+    receiver.join().unwrap();
+    let (frames, lost, ok2, ok0, _) = *seen.lock().unwrap();
+    println!(
+        "{:#?}\nreceived {frames}: camera 2 lost in {lost}, ok before {} and after {}, camera 0 ok in {ok0}",
+        report.state_changes, ok2[0], ok2[1]
+    );
+    assert_eq!(report.frame_sets, SETS);
+    assert!(frames >= SETS * 9 / 10, "received {frames} of {SETS}");
+    // Gone for 2 s: marked lost in the frames of those sets (not late: it is not waited for).
+    assert!((40..=80).contains(&lost), "camera 2 lost in {lost} frames");
+    // Delivering before and after, without a restart; the others throughout.
+    assert!(ok2[0] >= 20, "camera 2 ok in {} frames before", ok2[0]);
+    assert!(
+        ok2[1] >= 40,
+        "camera 2 ok in {} frames after it rejoined",
+        ok2[1]
+    );
+    assert!(ok0 >= frames * 9 / 10, "camera 0 ok in {ok0} of {frames}");
+    // Said once each, with the reason.
+    let said = |text: &str| {
+        report
+            .state_changes
+            .iter()
+            .filter(|l| l.contains(text))
+            .count()
+    };
+    assert_eq!(
+        said("camera 2 (south): lost: unplugged (simulated); the others go on"),
+        1,
+        "{:#?}",
+        report.state_changes
+    );
+    assert_eq!(
+        said("camera 2 (south): rejoined"),
+        1,
+        "{:#?}",
+        report.state_changes
+    );
+    assert!(said("-> lost") >= 1, "{:#?}", report.state_changes);
+}
+
+#[test]
 fn a_bad_fault_or_deadline_is_refused_by_name() {
     for (fault, deadline, says) in [
         ("cam9:stall@3", None, "camera 9 does not exist"),
         ("cam1:late=abc", None, "late= takes milliseconds"),
         ("camera1:stall@3", None, "cam0, cam1"),
         ("model:fail-every=0", None, "fail-every= takes a call count"),
+        ("cam1:unplug@3", None, "unplug@ takes FRAMES+MS"),
+        ("cam1:unplug@3+x", None, "unplug@K+MS takes milliseconds"),
         ("cam1:stall@3", Some(-1.0), "--set-deadline-ms"),
     ] {
         let args = RunArgs {
@@ -139,4 +217,55 @@ fn a_bad_fault_or_deadline_is_refused_by_name() {
         assert!(e.to_string().contains(says), "{fault}: {e}");
         assert_eq!(e.exit_code(), 78, "{fault}");
     }
+}
+
+#[test]
+fn the_selftest_passes_the_simulated_rig_and_fails_a_camera_that_drops_out() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    use democap::selftest::{SelftestArgs, selftest_report};
+    let ok = selftest_report(&SelftestArgs {
+        sim: true,
+        seconds: 2.0,
+        ..SelftestArgs::default()
+    })
+    .unwrap();
+    println!("{}", ok.lines().join("\n"));
+    assert!(ok.passed(), "{:#?}", ok);
+    assert_eq!(ok.cameras.len(), 4);
+    for c in &ok.cameras {
+        assert!((27.0..=33.0).contains(&c.fps), "{c:?}");
+        assert!(c.on_pulse as f64 >= 0.9 * ok.pulses as f64, "{c:?}");
+        assert_eq!(c.sync, "synced", "{c:?}");
+        // Of the 53 markers, one camera sees some, never more than all.
+        assert!((5.0..=53.0).contains(&c.markers_per_frame), "{c:?}");
+    }
+    // Camera 1 unplugged for half a second, and camera 3 stalled: both fail, by name; the
+    // others pass.
+    let bad = selftest_report(&SelftestArgs {
+        sim: true,
+        seconds: 2.0,
+        sim_fault: vec!["cam1:unplug@10+500".into(), "cam3:stall@15".into()],
+        ..SelftestArgs::default()
+    })
+    .unwrap();
+    let text = bad.lines().join("\n");
+    println!("{text}");
+    assert!(!bad.passed());
+    assert!(bad.cameras[0].problems.is_empty(), "{text}");
+    assert!(bad.cameras[2].problems.is_empty(), "{text}");
+    assert!(
+        bad.cameras[1]
+            .problems
+            .iter()
+            .any(|p| p.contains("lost 1 time(s): unplugged (simulated)")),
+        "{text}"
+    );
+    assert!(
+        bad.cameras[3]
+            .problems
+            .iter()
+            .any(|p| p.contains("under 90 % of the 30 Hz trigger")),
+        "{text}"
+    );
+    assert!(text.ends_with("selftest: FAILED"), "{text}");
 }

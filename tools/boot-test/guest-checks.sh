@@ -6,7 +6,8 @@ set -u
 say() { echo "BOOTTEST $*"; }
 GPIO_LABEL=${GPIO_LABEL:-9030000.pl061}
 # Emulated timers: pulses land within milliseconds of their deadlines, not microseconds.
-TOLERANCE_MS=${TOLERANCE_MS:-50}
+# 100 ms: TCG emulation on a loaded 2-core host once skipped 6 pulses (67 ms) in a second.
+TOLERANCE_MS=${TOLERANCE_MS:-100}
 # /status over HTTP, as a service laptop would read it (no curl in the guest: bash's /dev/tcp).
 bash -c 'exec 3<>/dev/tcp/127.0.0.1/9780; printf "GET /status HTTP/1.0\r\n\r\n" >&3; cat <&3' > /tmp/status.json 2>/dev/null
 say "democap.service: $(systemctl is-active democap.service) (NRestarts=$(systemctl show -p NRestarts --value democap.service))"
@@ -64,20 +65,31 @@ for t in /opt/democap-tests/gpio_trigger-*; do
     fi
 done
 
-# V4L2: vivid's virtual capture device, streamed by mmap.
-if modprobe vivid n_devs=1 node_types=0x1 2>/tmp/vivid.err; then
+# V4L2: vivid's virtual capture device (node_types bit 0: video capture, bit 17: metadata
+# capture), streamed by mmap: by democap's own V4L2 code (the board crate's node tests),
+# then by v4l2-ctl.
+if modprobe vivid n_devs=1 node_types=0x20001 2>/tmp/vivid.err; then
     sleep 1
-    node=$(for d in /sys/class/video4linux/video*; do
-        [ "$(cat "$d/name")" = "vivid-000-vid-cap" ] && echo "/dev/$(basename "$d")"; done | head -1)
+    find_node() { for d in /sys/class/video4linux/video*; do
+        [ "$(cat "$d/name")" = "$1" ] && echo "/dev/$(basename "$d")"; done | head -1; }
+    node=$(find_node vivid-000-vid-cap)
+    meta=$(find_node vivid-000-meta-cap)
     if [ -n "$node" ]; then
+        skip_meta=()
+        [ -n "$meta" ] || { say "vivid: no metadata capture node (its test is left out): $(cat /sys/class/video4linux/*/name | tr '\n' ' ')"; skip_meta=(--skip a_metadata_node); }
+        for t in /opt/democap-tests/v4l2_node-*; do
+            if env DEMOCAP_V4L2_NODE="$node" ${meta:+DEMOCAP_V4L2_META_NODE=$meta} \
+                "$t" --include-ignored --test-threads 1 --nocapture "${skip_meta[@]}" > /tmp/v4l2-tests.log 2>&1; then
+                say "democap V4L2 tests on $node${meta:+ and $meta}: $(grep -E '^test result' /tmp/v4l2-tests.log); $(grep -a 'frames,' /tmp/v4l2-tests.log | head -1)"
+            else
+                say "democap V4L2 tests FAILED: $(tr '\n' ' ' < /tmp/v4l2-tests.log | tail -c 1500) kernel: $(dmesg | grep -i vivid | tail -5 | tr '\n' ' ')"
+            fi
+        done
         if v4l2-ctl -d "$node" --set-fmt-video=width=640,height=480 --stream-mmap=4 \
             --stream-count=30 --stream-to=/tmp/v4l2.raw > /tmp/v4l2.log 2>&1; then
             say "vivid: $node streamed 30 frames by mmap ($(stat -c %s /tmp/v4l2.raw) bytes) with v4l2-ctl"
         else
             say "vivid: $node streaming FAILED: $(tail -c 400 /tmp/v4l2.log)"
-        fi
-        if [ -x /usr/bin/democap-v4l2-probe ]; then
-            say "democap V4L2: $(/usr/bin/democap-v4l2-probe "$node" 2>&1 | tail -1)"
         fi
     else
         say "vivid: loaded, but no capture node found"

@@ -10,18 +10,64 @@
 //! flagged `FLAG_INCOMPLETE`, with the camera's status in the frame; the loop never waits
 //! past the deadline for a camera, whether it is late, stalled or gone.
 //!
+//! A camera that reports itself gone (`ErrorKind::Disconnected`: unplugged, its node
+//! vanished) is marked lost: its thread drops it and waits for a replacement on its slot's
+//! rejoin channel (returned by [`CameraThreads::start`]), where whoever brings the camera back
+//! (the device manager on a real box, the simulated unplug fault here) sends it once it is
+//! configured again. While a camera is lost the assembly does not wait for it; the sets go
+//! on without it, flagged incomplete.
+//!
 //! The simulated rig can be given faults to exercise this (`--sim-fault`):
 //! `camN:late=MS` delays every frame of camera N by MS milliseconds, `camN:stall@K` stops
-//! camera N after K frames, and `model:fail-every=K` makes every K-th model call fail (the
-//! solve thread flags that frame `FLAG_NOT_SOLVED`, counts it and goes on).
+//! camera N after K frames, `camN:unplug@K+MS` unplugs camera N after K frames and plugs it
+//! back MS milliseconds later (through the rejoin channel), and `model:fail-every=K` makes
+//! every K-th model call fail (the solve thread flags that frame `FLAG_NOT_SOLVED`, counts it
+//! and goes on).
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use democap_core::ports::{CameraSource, FrameMeta};
+use democap_board::v4l2::LentFrame;
+use democap_core::ports::{CameraSource, Error as _, ErrorKind, FrameMeta};
 use democap_sim::CameraTruth;
 use democap_sim::SimCamera;
+
+/// A camera the capture threads can run: any [`CameraSource`] that can move to its own
+/// thread, with the simulator's truth when it has one.
+pub trait Camera: CameraSource + Send + 'static {
+    /// The simulator's truth of the frame `next_frame` returned last.
+    fn truth(&self) -> Option<&CameraTruth> {
+        None
+    }
+
+    /// The next frame with its driver buffers lent for as long as the pipeline holds them
+    /// (no copy); `None`: this camera's frames are copied from `next_frame`.
+    fn next_lent(&mut self) -> Option<Result<LentFrame, Self::Error>> {
+        None
+    }
+
+    /// Gives back a lent frame's buffers (to the driver).
+    fn give_back(&mut self, _frame: LentFrame) {}
+}
+
+impl Camera for SimCamera {
+    fn truth(&self) -> Option<&CameraTruth> {
+        Some(SimCamera::truth(self))
+    }
+}
+
+impl<S: democap_board::v4l2::FrameStream + 'static> Camera for democap_board::v4l2::D415Camera<S> {
+    fn next_lent(&mut self) -> Option<Result<LentFrame, Self::Error>> {
+        Some(democap_board::v4l2::D415Camera::next_lent(self))
+    }
+
+    fn give_back(&mut self, frame: LentFrame) {
+        // A stream that failed to take it back is gone: the camera is lost on its next frame.
+        let _ = democap_board::v4l2::D415Camera::give_back(self, frame);
+    }
+}
 
 use crate::AppError;
 use crate::alloc::{Role, set_role};
@@ -30,15 +76,37 @@ use crate::hot::Handoff;
 /// Buffers per camera hand-off.
 const CAMERA_BUFFERS: usize = 3;
 
-/// One camera frame, copied off its capture thread.
+/// One camera frame off its capture thread: copied into `ir` and `depth` (the simulated
+/// cameras), or lent straight from the driver's buffers (`lent`, a D415: no copy; the
+/// buffers go back to the driver when the camera thread reuses this hand-off buffer, after
+/// the pipeline released it or it was dropped as the oldest).
 #[derive(Debug)]
 pub struct CameraBuf {
     pub meta: FrameMeta,
     pub ir: Vec<u8>,
     pub depth: Vec<u16>,
+    pub lent: Option<LentFrame>,
     pub depth_units_mm: f32,
     /// The simulator's truth for this frame.
     pub truth: CameraTruth,
+}
+
+impl CameraBuf {
+    /// The IR pixels, wherever they are.
+    pub fn ir_pixels(&self) -> &[u8] {
+        match &self.lent {
+            Some(l) => l.ir(),
+            None => &self.ir,
+        }
+    }
+
+    /// The depth pixels, wherever they are.
+    pub fn depth_pixels(&self) -> &[u16] {
+        match &self.lent {
+            Some(l) => l.depth(),
+            None => &self.depth,
+        }
+    }
 }
 
 /// A simulated fault of one camera.
@@ -48,16 +116,22 @@ pub enum Fault {
     Late { slot: usize, delay: Duration },
     /// The camera delivers this many frames, then nothing.
     Stall { slot: usize, after_frames: u64 },
+    /// The camera is unplugged after this many frames and plugged back after `gone`.
+    Unplug {
+        slot: usize,
+        after_frames: u64,
+        gone: Duration,
+    },
     /// Every `every`-th model call fails.
     ModelFail { every: u64 },
 }
 
 impl Fault {
-    /// `camN:late=MS`, `camN:stall@K` or `model:fail-every=K`.
+    /// `camN:late=MS`, `camN:stall@K`, `camN:unplug@K+MS` or `model:fail-every=K`.
     pub fn parse(text: &str) -> Result<Self, AppError> {
         let bad = |why: &str| {
             AppError::Config(format!(
-                "--sim-fault {text:?}: {why} (expected camN:late=MS, camN:stall@FRAMES or model:fail-every=K)"
+                "--sim-fault {text:?}: {why} (expected camN:late=MS, camN:stall@FRAMES, camN:unplug@FRAMES+MS or model:fail-every=K)"
             ))
         };
         let (cam, what) = text.split_once(':').ok_or_else(|| bad("no ':'"))?;
@@ -83,6 +157,21 @@ impl Fault {
                 slot,
                 delay: Duration::from_secs_f64(ms / 1e3),
             })
+        } else if let Some(spec) = what.strip_prefix("unplug@") {
+            let (k, ms) = spec
+                .split_once('+')
+                .ok_or_else(|| bad("unplug@ takes FRAMES+MS"))?;
+            let after_frames = k.parse().map_err(|_| bad("unplug@ takes a frame count"))?;
+            let ms: u64 = ms
+                .parse()
+                .ok()
+                .filter(|m| *m <= 600_000)
+                .ok_or_else(|| bad("unplug@K+MS takes milliseconds, 0 to 600000"))?;
+            Ok(Self::Unplug {
+                slot,
+                after_frames,
+                gone: Duration::from_millis(ms),
+            })
         } else if let Some(k) = what.strip_prefix("stall@") {
             let after_frames = k.parse().map_err(|_| bad("stall@ takes a frame count"))?;
             Ok(Self::Stall { slot, after_frames })
@@ -93,7 +182,9 @@ impl Fault {
 
     fn slot(&self) -> Option<usize> {
         match self {
-            Self::Late { slot, .. } | Self::Stall { slot, .. } => Some(*slot),
+            Self::Late { slot, .. } | Self::Stall { slot, .. } | Self::Unplug { slot, .. } => {
+                Some(*slot)
+            }
             Self::ModelFail { .. } => None,
         }
     }
@@ -104,9 +195,31 @@ impl Fault {
 pub struct CameraCounters {
     pub delivered: AtomicU64,
     pub errors: AtomicU64,
+    /// The camera is gone and its thread waits for it to rejoin.
+    pub lost: AtomicBool,
+    pub losses: AtomicU64,
+    pub rejoins: AtomicU64,
+    /// Why it was lost last (said in the log and the status).
+    pub last_loss: Mutex<String>,
 }
 
-/// The camera threads and their hand-offs.
+impl CameraCounters {
+    fn lose(&self, why: String) {
+        if let Ok(mut l) = self.last_loss.lock() {
+            *l = why;
+        }
+        self.losses.fetch_add(1, Ordering::Relaxed);
+        self.lost.store(true, Ordering::Release);
+    }
+
+    /// Why the camera was lost last.
+    pub fn loss_reason(&self) -> String {
+        self.last_loss.lock().map(|l| l.clone()).unwrap_or_default()
+    }
+}
+
+/// The camera threads and their hand-offs. The same for every kind of camera: what is
+/// specific to one (its rejoin channel) is handed back by [`CameraThreads::start`].
 #[derive(Debug)]
 pub struct CameraThreads {
     handoffs: Vec<Arc<Handoff<CameraBuf>>>,
@@ -114,6 +227,9 @@ pub struct CameraThreads {
     threads: Vec<std::thread::JoinHandle<()>>,
     stop: Arc<AtomicBool>,
 }
+
+/// Where a replacement for each camera slot is sent once it is back and configured.
+pub type Rejoin<C> = Vec<Sender<C>>;
 
 /// What the assembly found for one camera of a frame set.
 #[derive(Debug)]
@@ -126,12 +242,23 @@ pub enum Collected {
 
 impl CameraThreads {
     /// Moves each camera onto its own thread. A thread counts its allocations as hot after
-    /// `warm_up_frames` frames.
-    pub fn start(
-        cameras: Vec<SimCamera>,
+    /// `warm_up_frames` frames. Returns the threads and each slot's rejoin channel.
+    pub fn start<C: Camera>(
+        cameras: Vec<C>,
         faults: &[Fault],
         warm_up_frames: u64,
-    ) -> Result<Self, AppError> {
+    ) -> Result<(Self, Rejoin<C>), AppError> {
+        Self::start_scheduled(cameras, faults, warm_up_frames, None)
+    }
+
+    /// [`CameraThreads::start`], each thread under `scheduling` (SCHED_FIFO when it asks
+    /// for real time; memory locking is the process's, not repeated here).
+    pub fn start_scheduled<C: Camera>(
+        cameras: Vec<C>,
+        faults: &[Fault],
+        warm_up_frames: u64,
+        scheduling: Option<crate::config::Scheduling>,
+    ) -> Result<(Self, Rejoin<C>), AppError> {
         if let Some(slot) = faults
             .iter()
             .filter_map(Fault::slot)
@@ -146,86 +273,59 @@ impl CameraThreads {
         let mut handoffs = Vec::new();
         let mut counters = Vec::new();
         let mut threads = Vec::new();
-        for (slot, mut cam) in cameras.into_iter().enumerate() {
-            let pixels = cam.model().intrinsics().size.pixel_count();
+        let mut rejoin = Vec::new();
+        for (slot, cam) in cameras.into_iter().enumerate() {
+            let pixels = cam.intrinsics().size.pixel_count();
             let handoff = Arc::new(Handoff::new(CAMERA_BUFFERS, || {
                 Box::new(CameraBuf {
                     meta: FrameMeta::default(),
                     ir: vec![0; pixels],
                     depth: vec![0; pixels],
+                    lent: None,
                     depth_units_mm: 1.0,
                     truth: CameraTruth::default(),
                 })
             }));
             let count = Arc::new(CameraCounters::default());
-            let delay = faults.iter().find_map(|f| match f {
-                Fault::Late { slot: s, delay } if *s == slot => Some(*delay),
-                _ => None,
-            });
-            let stall = faults.iter().find_map(|f| match f {
-                Fault::Stall {
-                    slot: s,
-                    after_frames,
-                } if *s == slot => Some(*after_frames),
-                _ => None,
-            });
+            let (tx, rx) = channel::<C>();
+            let faults = SlotFaults::of(faults, slot, tx.clone());
             let (h, c, stop) = (handoff.clone(), count.clone(), stop.clone());
+            let name = format!("democap-cam{slot}");
+            let sched = scheduling.map(|s| crate::config::Scheduling {
+                lock_memory: false,
+                ..s
+            });
             let thread = std::thread::Builder::new()
-                .name(format!("democap-cam{slot}"))
+                .name(name.clone())
                 .spawn(move || {
-                    let mut frames = 0u64;
-                    while !stop.load(Ordering::Relaxed) {
-                        if stall.is_some_and(|k| frames >= k) {
-                            std::thread::sleep(Duration::from_millis(5));
-                            continue;
-                        }
-                        let mut buf = match cam.next_frame() {
-                            Ok(f) => {
-                                // A free buffer, or the oldest unread one (dropped, counted).
-                                let Some(mut buf) = h.acquire() else {
-                                    // Only when the hand-off's lock is poisoned.
-                                    c.errors.fetch_add(1, Ordering::Relaxed);
-                                    std::thread::sleep(Duration::from_millis(5));
-                                    continue;
-                                };
-                                buf.meta = f.meta;
-                                buf.ir.copy_from_slice(f.ir.pixels());
-                                buf.depth.copy_from_slice(f.depth.pixels());
-                                buf.depth_units_mm = f.depth.depth_units_mm();
-                                buf
-                            }
-                            Err(e) => {
-                                if !matches!(e, democap_sim::SimError::NoPulse { .. }) {
-                                    c.errors.fetch_add(1, Ordering::Relaxed);
-                                }
-                                std::thread::sleep(Duration::from_micros(200));
-                                continue;
-                            }
-                        };
-                        buf.truth.clone_from(cam.truth());
-                        if let Some(d) = delay {
-                            std::thread::sleep(d);
-                        }
-                        h.publish(buf);
-                        c.delivered.fetch_add(1, Ordering::Relaxed);
-                        frames += 1;
-                        if frames == warm_up_frames {
-                            set_role(Role::Hot);
-                        }
+                    if let Some(s) = sched {
+                        crate::run::apply_scheduling(&s, &name);
                     }
+                    camera_loop(cam, &h, &c, &stop, &rx, &faults, warm_up_frames);
                     set_role(Role::Other);
                 })
                 .map_err(|e| AppError::Internal(format!("cannot start a camera thread: {e}")))?;
             handoffs.push(handoff);
             counters.push(count);
             threads.push(thread);
+            rejoin.push(tx);
         }
-        Ok(Self {
-            handoffs,
-            counters,
-            threads,
-            stop,
-        })
+        Ok((
+            Self {
+                handoffs,
+                counters,
+                threads,
+                stop,
+            },
+            rejoin,
+        ))
+    }
+
+    /// Camera `slot` is gone and waits to rejoin.
+    pub fn is_lost(&self, slot: usize) -> bool {
+        self.counters
+            .get(slot)
+            .is_some_and(|c| c.lost.load(Ordering::Acquire))
     }
 
     pub fn len(&self) -> usize {
@@ -248,6 +348,10 @@ impl CameraThreads {
         let Some(h) = self.handoffs.get(slot) else {
             return Collected::Missing;
         };
+        // A lost camera is not waited for.
+        if self.is_lost(slot) {
+            return Collected::Missing;
+        }
         loop {
             let wait = deadline.saturating_duration_since(Instant::now());
             let Some(buf) = h.take(wait) else {
@@ -276,6 +380,194 @@ impl CameraThreads {
         self.handoffs
             .get(slot)
             .map_or(0, |h| h.counters.dropped_oldest.load(Ordering::Relaxed))
+    }
+}
+
+/// One camera slot's simulated faults.
+struct SlotFaults<C> {
+    delay: Option<Duration>,
+    stall: Option<u64>,
+    unplug: Option<(u64, Duration)>,
+    replug: Sender<C>,
+}
+
+impl<C: Camera> SlotFaults<C> {
+    fn of(faults: &[Fault], slot: usize, replug: Sender<C>) -> Self {
+        let mut f = Self {
+            delay: None,
+            stall: None,
+            unplug: None,
+            replug,
+        };
+        for fault in faults {
+            match *fault {
+                Fault::Late { slot: s, delay } if s == slot => f.delay = Some(delay),
+                Fault::Stall {
+                    slot: s,
+                    after_frames,
+                } if s == slot => f.stall = Some(after_frames),
+                Fault::Unplug {
+                    slot: s,
+                    after_frames,
+                    gone,
+                } if s == slot => f.unplug = Some((after_frames, gone)),
+                _ => {}
+            }
+        }
+        f
+    }
+
+    /// The simulated unplug: the camera goes to a thread that brings it back after `gone`,
+    /// through the same rejoin channel a real device manager uses.
+    fn unplug(&self, cam: C, gone: Duration) {
+        let tx = self.replug.clone();
+        let _ = std::thread::Builder::new()
+            .name("democap-replug".into())
+            .spawn(move || {
+                std::thread::sleep(gone);
+                let _ = tx.send(cam);
+            });
+    }
+}
+
+/// One camera's thread: frames into the hand-off; on loss, waits for the camera to rejoin.
+fn camera_loop<C: Camera>(
+    cam: C,
+    h: &Handoff<CameraBuf>,
+    c: &CameraCounters,
+    stop: &AtomicBool,
+    rejoin: &Receiver<C>,
+    faults: &SlotFaults<C>,
+    warm_up_frames: u64,
+) {
+    let mut cam = Some(cam);
+    let mut frames = 0u64;
+    let mut unplugged = false;
+    while !stop.load(Ordering::Relaxed) {
+        if cam.is_none() {
+            match rejoin.recv_timeout(Duration::from_millis(50)) {
+                Ok(back) => {
+                    cam = Some(back);
+                    c.rejoins.fetch_add(1, Ordering::Relaxed);
+                    c.lost.store(false, Ordering::Release);
+                }
+                Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => {}
+            }
+            continue;
+        }
+        if faults.stall.is_some_and(|k| frames >= k) {
+            std::thread::sleep(Duration::from_millis(5));
+            continue;
+        }
+        if let Some((k, gone)) = faults.unplug
+            && !unplugged
+            && frames >= k
+            && let Some(gone_cam) = cam.take()
+        {
+            unplugged = true;
+            c.lose("unplugged (simulated)".into());
+            faults.unplug(gone_cam, gone);
+            continue;
+        }
+        let Some(live) = cam.as_mut() else {
+            continue;
+        };
+        // A camera that lends its buffers: no copy.
+        if let Some(next) = live.next_lent() {
+            match next {
+                Ok(frame) => {
+                    let Some(mut buf) = h.acquire() else {
+                        c.errors.fetch_add(1, Ordering::Relaxed);
+                        live.give_back(frame);
+                        std::thread::sleep(Duration::from_millis(5));
+                        continue;
+                    };
+                    // The buffers this hand-off slot held before go back to the driver.
+                    if let Some(old) = buf.lent.take() {
+                        live.give_back(old);
+                    }
+                    buf.meta = frame.meta;
+                    buf.depth_units_mm = frame.depth_units_mm;
+                    buf.lent = Some(frame);
+                    if let Some(d) = faults.delay {
+                        std::thread::sleep(d);
+                    }
+                    h.publish(buf);
+                    c.delivered.fetch_add(1, Ordering::Relaxed);
+                    frames += 1;
+                    if frames == warm_up_frames {
+                        set_role(Role::Hot);
+                    }
+                }
+                Err(e) => {
+                    match e.kind() {
+                        ErrorKind::Timeout => {}
+                        ErrorKind::Disconnected => {
+                            c.lose(e.to_string());
+                            cam = None;
+                        }
+                        _ => {
+                            c.errors.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+            }
+            continue;
+        }
+        let mut buf = match live.next_frame() {
+            Ok(f) => {
+                // A free buffer, or the oldest unread one (dropped, counted).
+                let Some(mut buf) = h.acquire() else {
+                    // Only when the hand-off's lock is poisoned.
+                    c.errors.fetch_add(1, Ordering::Relaxed);
+                    std::thread::sleep(Duration::from_millis(5));
+                    continue;
+                };
+                buf.meta = f.meta;
+                let (ir, depth) = (f.ir.pixels(), f.depth.pixels());
+                if ir.len() == buf.ir.len() && depth.len() == buf.depth.len() {
+                    buf.ir.copy_from_slice(ir);
+                    buf.depth.copy_from_slice(depth);
+                } else {
+                    // A replacement camera in another mode: refused, not copied out of
+                    // bounds.
+                    c.errors.fetch_add(1, Ordering::Relaxed);
+                    h.release(buf);
+                    continue;
+                }
+                buf.depth_units_mm = f.depth.depth_units_mm();
+                buf
+            }
+            Err(e) => {
+                match e.kind() {
+                    // No pulse yet, nothing in time: try again.
+                    ErrorKind::Timeout => {}
+                    ErrorKind::Disconnected => {
+                        c.lose(e.to_string());
+                        cam = None;
+                    }
+                    _ => {
+                        c.errors.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                std::thread::sleep(Duration::from_micros(200));
+                continue;
+            }
+        };
+        // A real camera has no truth: the buffer keeps its default (empty) one.
+        if let Some(t) = live.truth() {
+            buf.truth.clone_from(t);
+        }
+        if let Some(d) = faults.delay {
+            std::thread::sleep(d);
+        }
+        h.publish(buf);
+        c.delivered.fetch_add(1, Ordering::Relaxed);
+        frames += 1;
+        if frames == warm_up_frames {
+            set_role(Role::Hot);
+        }
     }
 }
 

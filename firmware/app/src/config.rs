@@ -12,6 +12,9 @@
 //!                                        # file does not exist the box streams uncalibrated
 //! set_deadline_ms = 30.0                 # how long a frame set waits for its cameras
 //!                                        # (default: 90 % of the frame period)
+//! cameras = "auto"                       # "auto": the D415s when present, "sim", "d415"
+//! camera_mode = "848x480@90"             # the D415s' mode; the trigger pulses at its rate
+//! board = "rpi5"                         # board profile: trigger line (board/profiles)
 //!
 //! [model]
 //! path = "model/democap-int8.onnx"       # or "off": stream the simulator's truth
@@ -65,6 +68,9 @@ struct RigSection {
     noise: Option<bool>,
     calibration: Option<PathBuf>,
     set_deadline_ms: Option<f64>,
+    cameras: Option<String>,
+    camera_mode: Option<String>,
+    board: Option<String>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -211,6 +217,9 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
             if cli.set_deadline_ms.is_none() {
                 args.set_deadline_ms = r.set_deadline_ms;
             }
+            take!(cameras, r.cameras);
+            take!(camera_mode, r.camera_mode);
+            take!(board, r.board);
         }
         if let Some(o) = file.output {
             take!(udp, o.udp);

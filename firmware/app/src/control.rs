@@ -32,6 +32,12 @@ pub struct CameraStatus {
     pub late_frames: u64,
     /// Frames dropped on the camera's thread because the capture thread was behind.
     pub dropped_frames: u64,
+    /// Gone from the bus (unplugged, node vanished) and waiting to rejoin.
+    pub lost: bool,
+    /// Times it was lost and rejoined since start, and why it was lost last.
+    pub losses: u64,
+    pub rejoins: u64,
+    pub last_loss: String,
 }
 
 /// What `GET /status` returns.

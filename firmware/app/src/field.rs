@@ -49,14 +49,28 @@ impl HealthMonitor {
         self.reasons
     }
 
-    /// Judges one interval; `camera_names[slot]` names each camera. Returns the lines said
-    /// (empty when nothing changed), each already written to stderr.
-    pub fn update(&mut self, counts: &IntervalCounts, camera_names: &[String]) -> Vec<String> {
+    /// Says one event line (a camera lost or rejoining) on stderr, and keeps it.
+    pub fn say(&mut self, line: String) {
+        eprintln!("democap: {line}");
+        self.said.push(line);
+    }
+
+    /// Judges one interval; `camera_names[slot]` names each camera, `lost[slot]` says it is
+    /// gone from the bus (waiting to rejoin). Returns the lines said (empty when nothing
+    /// changed), each already written to stderr.
+    pub fn update(
+        &mut self,
+        counts: &IntervalCounts,
+        camera_names: &[String],
+        lost: &[bool],
+    ) -> Vec<String> {
         let mut lines = Vec::new();
         if counts.frame_sets > 0 {
             for (slot, state) in self.cameras.iter_mut().enumerate().take(8) {
                 let delivered = counts.delivered[slot];
-                let now = if delivered == 0 {
+                let now = if lost.get(slot).copied().unwrap_or(false) {
+                    "lost"
+                } else if delivered == 0 {
                     "missing"
                 } else if delivered * 10 < counts.frame_sets * 9 {
                     "intermittent"
@@ -190,11 +204,11 @@ mod tests {
     fn each_change_is_said_once() {
         let names: Vec<String> = (0..4).map(|i| format!("cam{i}")).collect();
         let mut m = HealthMonitor::new(4);
-        let first = m.update(&counts([30; 4]), &names);
+        let first = m.update(&counts([30; 4]), &names, &[]);
         assert_eq!(first.len(), 5, "{first:?}"); // four cameras and the state
         assert_eq!(first[4], "state starting -> ok");
-        assert!(m.update(&counts([30; 4]), &names).is_empty());
-        let lost = m.update(&counts([30, 30, 0, 30]), &names);
+        assert!(m.update(&counts([30; 4]), &names, &[]).is_empty());
+        let lost = m.update(&counts([30, 30, 0, 30]), &names, &[]);
         assert_eq!(
             lost,
             [
@@ -205,16 +219,22 @@ mod tests {
         assert_eq!(m.health(), Health::Degraded);
         assert_eq!(m.reasons(), CAMERA_MISSING);
         assert_eq!(m.state.load(Ordering::Relaxed), Health::Degraded as u8);
-        assert!(m.update(&counts([30, 30, 0, 30]), &names).is_empty());
+        assert!(m.update(&counts([30, 30, 0, 30]), &names, &[]).is_empty());
         let mut c = counts([30, 30, 0, 30]);
         c.calibrated = false;
-        let more = m.update(&c, &names);
+        let more = m.update(&c, &names, &[]);
         assert_eq!(
             more,
             ["state degraded -> degraded (camera missing, uncalibrated)"]
         );
         assert_eq!(m.reasons(), CAMERA_MISSING | UNCALIBRATED);
         assert_eq!(m.said.len(), 8);
+        // Gone from the bus is said as lost, not as missing.
+        let gone = m.update(&c, &names, &[false, false, true, false]);
+        assert_eq!(
+            gone,
+            ["camera 2 (cam2): missing -> lost (0 of 30 frame sets)"]
+        );
     }
 
     #[test]

@@ -2,8 +2,9 @@
 //! end-to-end tests can run the box in-process.
 //!
 //! Exit codes follow sysexits(3), so systemd and scripts can act on them: 0 ok, 2 usage,
-//! 65 the data cannot give a good result (a refused calibration), 66 an input file is
-//! missing or unreadable, 70 internal error, 78 bad configuration.
+//! 1 a check failed (`democap selftest`), 65 the data cannot give a good result (a refused
+//! calibration), 66 an input file is missing or unreadable, 69 what the command needs is not
+//! there (a selftest with no camera), 70 internal error, 78 bad configuration.
 
 use std::path::PathBuf;
 
@@ -16,7 +17,9 @@ pub mod devices;
 pub mod field;
 pub mod hot;
 pub mod output;
+pub mod real;
 pub mod run;
+pub mod selftest;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct RunArgs {
@@ -89,6 +92,16 @@ pub struct RunArgs {
     /// GPIO output line (steady: ok, 1 Hz: degraded, 5 Hz: error, short flash: starting).
     #[arg(long, default_value = "off")]
     pub status_led: String,
+    /// Which cameras: `auto` (the D415s on the bus when there are any and a model is
+    /// loaded, else the simulated rig), `sim`, or `d415` (the D415s, or exit 69).
+    #[arg(long, default_value = "auto")]
+    pub cameras: String,
+    /// The D415s' mode, `WIDTHxHEIGHT@FPS` (the trigger pulses at FPS).
+    #[arg(long, default_value = "848x480@90")]
+    pub camera_mode: String,
+    /// Board profile for the trigger line (rpi5, jetson-orin-nano, rock5b).
+    #[arg(long, default_value = "rpi5")]
+    pub board: String,
 }
 
 impl Default for RunArgs {
@@ -114,6 +127,9 @@ impl Default for RunArgs {
             calibration: None,
             record_dir: "recordings".into(),
             status_led: "off".into(),
+            cameras: "auto".into(),
+            camera_mode: "848x480@90".into(),
+            board: "rpi5".into(),
         }
     }
 }
@@ -129,6 +145,10 @@ pub enum AppError {
     Internal(String),
     /// The data cannot give a good result (65), e.g. a calibration refused with reasons.
     Data(String),
+    /// What the command needs is not there (69), e.g. a selftest with no camera.
+    Unavailable(String),
+    /// A check ran and failed (1), e.g. a camera of the selftest.
+    Failed(String),
 }
 
 impl AppError {
@@ -138,6 +158,8 @@ impl AppError {
             Self::Input(_) => 66,
             Self::Internal(_) => 70,
             Self::Data(_) => 65,
+            Self::Unavailable(_) => 69,
+            Self::Failed(_) => 1,
         }
     }
 }
@@ -148,7 +170,7 @@ impl std::fmt::Display for AppError {
             Self::Config(m) => write!(f, "configuration error: {m}"),
             Self::Input(m) => write!(f, "cannot read input: {m}"),
             Self::Internal(m) => write!(f, "internal error: {m}"),
-            Self::Data(m) => write!(f, "{m}"),
+            Self::Data(m) | Self::Unavailable(m) | Self::Failed(m) => write!(f, "{m}"),
         }
     }
 }

@@ -29,6 +29,8 @@ enum Command {
     Calibrate(democap::calibrate::CalibrateArgs),
     /// List the cameras on the bus and the board's GPIO lines.
     Devices(democap::devices::DevicesArgs),
+    /// Stream every camera for a few seconds and report frame rate, sync and markers.
+    Selftest(democap::selftest::SelftestArgs),
 }
 
 fn main() -> ExitCode {
@@ -37,6 +39,7 @@ fn main() -> ExitCode {
         Some(Command::Run(args)) => run::run(&args),
         Some(Command::Calibrate(args)) => democap::calibrate::calibrate(&args),
         Some(Command::Devices(args)) => democap::devices::devices(&args),
+        Some(Command::Selftest(args)) => democap::selftest::selftest(&args),
         None => run::run(&RunArgs::default()),
     };
     match result {

@@ -21,7 +21,7 @@ use democap_core::osc::{self, MAX_OSC_BYTES};
 use democap_core::pipeline::{
     CameraInput, CameraOutcome, CloudPipeline, FrameSetStats, PipelineConfig,
 };
-use democap_core::ports::{Clock, ErrorKind, Trigger};
+use democap_core::ports::{CameraSource, Clock, ErrorKind, Trigger};
 use democap_core::sync::{Assignment, FrameGrouper};
 use democap_core::wire::{
     CameraHealth, FLAG_INCOMPLETE, FLAG_SIMULATED, FLAG_SIMULATED_TRUTH, JointSample, MarkerSample,
@@ -41,6 +41,7 @@ use crate::field::{HealthMonitor, LedChoice, spawn_led};
 use crate::hot::{Handoff, Job, Role, Solver, set_role, with_role};
 use crate::output::{OutputSwap, PoseSender, Recorder, encode_frame};
 use crate::{AppError, RunArgs};
+use democap_board::profile::BoardProfile;
 use democap_board::systemd::Notifier;
 use democap_core::health::IntervalCounts;
 use democap_core::wire::{FLAG_NOT_SOLVED, FLAG_UNCALIBRATED};
@@ -364,6 +365,7 @@ struct CalibrationState {
 fn load_calibration(
     path: Option<&std::path::Path>,
     nominal: &[CameraModel],
+    serials: &[(u8, String)],
 ) -> Result<CalibrationState, AppError> {
     let Some(path) = path else {
         return Ok(CalibrationState {
@@ -391,10 +393,6 @@ fn load_calibration(
     };
     let file = CalibrationFile::from_toml(&text)
         .map_err(|e| AppError::Config(format!("{}: {e}", path.display())))?;
-    let serials: Vec<(u8, String)> = nominal
-        .iter()
-        .map(|m| (m.id(), format!("SIM-{}", m.id())))
-        .collect();
     let connected: Vec<(u8, &str)> = serials.iter().map(|(i, s)| (*i, s.as_str())).collect();
     file.check_serials(&connected)
         .map_err(|e| AppError::Config(format!("{}: {e}", path.display())))?;
@@ -469,12 +467,16 @@ fn prepare_reload(
     running: &crate::config::Settings,
     live: &Live,
     nominal: &[CameraModel],
+    serials: &[(u8, String)],
 ) -> Result<Reloaded, AppError> {
     let new = crate::config::settings(cli)?;
     let (a, r) = (&new.args, &running.args);
     let mut restart = Vec::new();
     if a.rig != r.rig || a.seed != r.seed || a.no_noise != r.no_noise {
         restart.push("rig");
+    }
+    if a.cameras != r.cameras || a.camera_mode != r.camera_mode || a.board != r.board {
+        restart.push("rig.cameras/camera_mode/board");
     }
     if new.model != running.model
         || a.view_threads != r.view_threads
@@ -538,7 +540,7 @@ fn prepare_reload(
     }
     // The calibration is read again even at the same path: it may have been redone.
     let calibration = if next.calibration.is_some() || live.calibration.is_some() {
-        let c = load_calibration(next.calibration.as_deref(), nominal)?;
+        let c = load_calibration(next.calibration.as_deref(), nominal, serials)?;
         applied.push(format!("calibration: {}", c.summary));
         Some(c)
     } else {
@@ -790,7 +792,7 @@ fn load_model(choice: &ModelChoice, view_threads: u8) -> Result<Option<Solver>, 
     }
 }
 
-fn apply_scheduling(s: &crate::config::Scheduling, thread: &str) {
+pub(crate) fn apply_scheduling(s: &crate::config::Scheduling, thread: &str) {
     if s.lock_memory
         && let Err(e) = democap_board::realtime::lock_memory()
     {
@@ -858,32 +860,128 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             }
         }
     }
-    // Start-up discovery: the D415s on the bus (sysfs). This build cannot stream from them
-    // yet (the devices issue), so the simulated rig runs either way; a box with cameras
-    // plugged in says so rather than pretend.
+    // Start-up discovery: the D415s on the bus (sysfs), and which cameras this run uses.
     let on_bus = democap_board::usb::enumerate(&democap_board::usb::sysfs_root());
-    let bus_summary = if on_bus.is_empty() {
-        format!(
-            "no D415 on the bus (USB 8086:0ad3 under {})",
-            democap_board::usb::sysfs_root().display()
-        )
-    } else {
-        format!(
-            "{} D415 on the bus ({}), but this build cannot stream from them yet",
-            on_bus.len(),
-            on_bus
-                .iter()
-                .map(|c| format!("port {} serial {}", c.port_path, c.serial))
-                .collect::<Vec<_>>()
-                .join(", ")
-        )
+    let listed = || {
+        on_bus
+            .iter()
+            .map(|c| format!("port {} serial {}", c.port_path, c.serial))
+            .collect::<Vec<_>>()
+            .join(", ")
     };
-    eprintln!(
-        "democap: {bus_summary}; running the simulated rig: {} cameras at {} Hz, seed {}",
-        cfg.cameras.len(),
-        cfg.frame_rate_hz,
-        cfg.seed
-    );
+    let real = match args.cameras.as_str() {
+        "sim" => None,
+        "auto" | "d415" => {
+            let required = args.cameras == "d415";
+            if on_bus.is_empty() {
+                if required {
+                    return Err(AppError::Unavailable(format!(
+                        "rig.cameras = \"d415\", but there is no D415 on the bus (USB 8086:0ad3 \
+                         under {}): plug them in, or use --cameras sim",
+                        democap_board::usb::sysfs_root().display()
+                    )));
+                }
+                eprintln!(
+                    "democap: no D415 on the bus (USB 8086:0ad3 under {})",
+                    democap_board::usb::sysfs_root().display()
+                );
+                None
+            } else if solver.is_none() {
+                if required {
+                    return Err(AppError::Config(
+                        "--model off streams the simulator's truth: real cameras need the model"
+                            .into(),
+                    ));
+                }
+                eprintln!(
+                    "democap: {} D415 on the bus ({}), not used: --model off streams the \
+                     simulator's truth",
+                    on_bus.len(),
+                    listed()
+                );
+                None
+            } else {
+                let setup = crate::real::CameraSetup::parse(&args.camera_mode)
+                    .map_err(|e| AppError::Config(format!("rig.camera_mode: {e}")))?;
+                let profile = BoardProfile::builtin(&args.board).map_err(AppError::Config)?;
+                let (up, failed) = crate::real::bring_up_all(&on_bus, &setup);
+                for f in &failed {
+                    eprintln!("democap: left out: {f}");
+                }
+                if up.is_empty() {
+                    let why = format!(
+                        "{} D415 on the bus ({}), none could be brought up: {}",
+                        on_bus.len(),
+                        listed(),
+                        failed.join("; ")
+                    );
+                    if required {
+                        return Err(AppError::Unavailable(why));
+                    }
+                    eprintln!("democap: {why}");
+                    None
+                } else {
+                    // Without the trigger the slaves free-run: no synchronised capture.
+                    let chip = democap_board::gpio::find_chip(&profile.gpiochip_label);
+                    // The trigger read back on the loop-back line, where it is wired: its
+                    // period jitter goes to /status.
+                    let loopback = match (&chip, profile.loopback_line) {
+                        (Ok(chip), Some(line)) => {
+                            match democap_board::gpio::LoopbackMonitor::start(
+                                chip,
+                                line,
+                                setup.mode.fps as f32,
+                            ) {
+                                Ok(m) => Some(m),
+                                Err(e) => {
+                                    eprintln!("democap: trigger loop-back unavailable: {e}");
+                                    None
+                                }
+                            }
+                        }
+                        _ => None,
+                    };
+                    let trigger = chip
+                        .and_then(|chip| {
+                            democap_board::gpio::GpioTrigger::new(
+                                &chip,
+                                profile.trigger_line,
+                                setup.mode.fps as f32,
+                            )
+                        })
+                        .map_err(|e| {
+                            AppError::Unavailable(format!(
+                                "the trigger ({} {} line {}): {e}",
+                                profile.name, profile.gpiochip_label, profile.trigger_line
+                            ))
+                        })?;
+                    Some((up, trigger, setup, failed, loopback))
+                }
+            }
+        }
+        other => {
+            return Err(AppError::Config(format!(
+                "rig.cameras = {other:?}: expected \"auto\", \"sim\" or \"d415\""
+            )));
+        }
+    };
+    match &real {
+        Some((up, _, setup, _, _)) => eprintln!(
+            "democap: {} D415 streaming at {}x{} {} Hz, trigger on {} line {}",
+            up.len(),
+            setup.mode.width,
+            setup.mode.height,
+            setup.mode.fps,
+            args.board,
+            BoardProfile::builtin(&args.board).map_or(0, |p| p.trigger_line)
+        ),
+        None => eprintln!(
+            "democap: running the simulated rig: {} cameras at {} Hz, seed {}",
+            cfg.cameras.len(),
+            cfg.frame_rate_hz,
+            cfg.seed
+        ),
+    }
     let shared = Arc::new(Shared::default());
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -904,9 +1002,12 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         }),
     };
     let config_json = serde_json::json!({
-        "source": "simulated rig",
-        "cameras_on_bus": bus_summary,
-        "frame_rate_hz": cfg.frame_rate_hz,
+        "source": if real.is_some() { "D415s" } else { "simulated rig" },
+        "cameras_on_bus": on_bus.iter().map(|c| serde_json::json!({"port": c.port_path, "serial": c.serial, "speed_mbps": c.speed_mbps, "nodes": c.depth_nodes})).collect::<Vec<_>>(),
+        "cameras_left_out": real.as_ref().map_or(Vec::new(), |r| r.3.clone()),
+        "camera_mode": args.camera_mode,
+        "board": args.board,
+        "frame_rate_hz": real.as_ref().map_or(cfg.frame_rate_hz, |r| r.2.mode.fps as f32),
         "seed": cfg.seed,
         "cameras": cfg.cameras.iter().map(|c| serde_json::json!({"id": c.id, "name": c.name, "position_mm": c.position_mm})).collect::<Vec<_>>(),
         "model": model_json,
@@ -966,16 +1067,50 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         stats: emit_stats.clone(),
     });
     let seed = cfg.seed;
-    let frame_rate_hz = cfg.frame_rate_hz;
+    let mut frame_rate_hz = cfg.frame_rate_hz;
     let mut rig = SimRig::new(cfg, Arc::new(ProceduralWalk::new(seed)))
         .map_err(|e| AppError::Config(e.to_string()))?;
-    let nominal_models = rig.camera_models();
+    let mut nominal_models = rig.camera_models();
+    let mut serials: Vec<(u8, String)> = nominal_models
+        .iter()
+        .map(|m| (m.id(), format!("SIM-{}", m.id())))
+        .collect();
+    let mut set_deadline = set_deadline;
+    // The real rig: its cameras' factory intrinsics, in the nominal rig's poses until the
+    // calibration says where they are; its serials; its rate.
+    let mut real_rig = None;
+    let mut loopback = None;
+    if let Some((up, trigger, setup, _failed, monitor)) = real {
+        loopback = monitor;
+        let rig_poses = nominal_models.clone();
+        nominal_models = up
+            .iter()
+            .enumerate()
+            .map(|(i, (_, s))| {
+                let pose = rig_poses
+                    .get(i)
+                    .map_or(glam::Affine3A::IDENTITY, |m| *m.world_from_camera());
+                CameraModel::new(i as u8, s.camera.intrinsics(), pose)
+            })
+            .collect::<Result<_, _>>()
+            .map_err(|e| AppError::Internal(format!("camera model: {e:?}")))?;
+        serials = up
+            .iter()
+            .enumerate()
+            .map(|(i, (usb, _))| (i as u8, usb.serial.clone()))
+            .collect();
+        frame_rate_hz = setup.mode.fps as f32;
+        if args.set_deadline_ms.is_none() {
+            set_deadline = Duration::from_secs_f64(0.9 / f64::from(frame_rate_hz));
+        }
+        real_rig = Some((up, trigger, setup));
+    }
     let CalibrationState {
         mut models,
         summary: mut calibration_summary,
         grades: mut calibration_grades,
         mut calibrated,
-    } = load_calibration(args.calibration.as_deref(), &nominal_models)?;
+    } = load_calibration(args.calibration.as_deref(), &nominal_models, &serials)?;
     if args.calibration.is_some() {
         eprintln!("democap: using calibration {calibration_summary}");
     }
@@ -1003,21 +1138,79 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         }
         None => None,
     };
-    let source = if solve_thread.is_some() {
-        "simulated rig, poses from the model"
-    } else {
-        "simulated rig (pose = simulator truth)"
+    let source = match (&real_rig, solve_thread.is_some()) {
+        (Some(_), _) => "D415s, poses from the model",
+        (None, true) => "simulated rig, poses from the model",
+        (None, false) => "simulated rig (pose = simulator truth)",
     };
     let mut bump = BumpMonitor::new(models.clone());
     let mut grouper = FrameGrouper::new(frame_rate_hz);
     let mut sync_misses = vec![0u64; models.len()];
     let mut bump_said: Vec<String> = Vec::new();
-    let names: Vec<String> = rig.cameras.iter().map(|c| c.name().to_string()).collect();
-    let cams = CameraThreads::start(std::mem::take(&mut rig.cameras), &faults, WARM_UP_FRAMES)?;
+    // The camera threads; with real cameras, the hot-plug thread that brings a lost one back.
+    let hotplug_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let hotplug_said = Arc::new(Mutex::new(Vec::new()));
+    let (names, cams, mut gpio_trigger, hotplug) = match real_rig {
+        Some((up, trigger, setup)) => {
+            if !faults.iter().all(|f| matches!(f, Fault::ModelFail { .. })) {
+                return Err(AppError::Config(
+                    "--sim-fault camN:... needs the simulated rig (--cameras sim)".into(),
+                ));
+            }
+            let names: Vec<String> = up
+                .iter()
+                .map(|(usb, _)| format!("{} {}", usb.port_path, usb.serial))
+                .collect();
+            let ports: Vec<String> = up.iter().map(|(usb, _)| usb.port_path.clone()).collect();
+            let cameras: Vec<_> = up.into_iter().map(|(_, s)| s.camera).collect();
+            let (cams, rejoin) = CameraThreads::start_scheduled(
+                cameras,
+                &faults,
+                WARM_UP_FRAMES,
+                Some(settings.scheduling),
+            )?;
+            let watcher = democap_board::usb::BusWatcher::new(
+                &democap_board::usb::sysfs_root(),
+                Duration::from_secs(1),
+                true,
+            );
+            let hotplug = crate::real::spawn_rejoin(
+                watcher,
+                crate::real::slots(ports, rejoin, &cams.counters),
+                move |slot, usb| {
+                    let mut device = democap_board::d415::Device::arrived(&usb.port_path);
+                    democap_board::bringup::bring_up(
+                        slot as u8,
+                        usb,
+                        &mut device,
+                        setup.mode,
+                        &setup.settings,
+                    )
+                    .map(|s| s.camera)
+                },
+                hotplug_stop.clone(),
+                hotplug_said.clone(),
+            )
+            .map_err(|e| AppError::Internal(format!("cannot start the hot-plug thread: {e}")))?;
+            (names, cams, Some(trigger), Some(hotplug))
+        }
+        None => {
+            let names: Vec<String> = rig.cameras.iter().map(|c| c.name().to_string()).collect();
+            let (cams, _rejoin) = CameraThreads::start_scheduled(
+                std::mem::take(&mut rig.cameras),
+                &faults,
+                WARM_UP_FRAMES,
+                Some(settings.scheduling),
+            )?;
+            (names, cams, None, None)
+        }
+    };
+    let simulated = gpio_trigger.is_none();
     let mut collected: Vec<Collected> = (0..cams.len()).map(|_| Collected::Missing).collect();
     let mut late_frames = vec![0u64; cams.len()];
     let mut missing_frames = vec![0u64; cams.len()];
     let mut incomplete_sets = 0u64;
+    let mut camera_events = vec![(0u64, 0u64); cams.len()];
     // Health, one log line per change, and the status LED on a thread of its own.
     let mut health = HealthMonitor::new(models.len());
     let led_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -1092,7 +1285,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let mut next_watchdog = Instant::now();
     let (mut published_at_ping, mut emitted_at_ping) = (0u64, 0u64);
     while !stop.load(Ordering::Relaxed) && args.frames.is_none_or(|n| total < n) {
-        if !args.fast {
+        // The GPIO trigger sleeps to its own absolute deadlines; the simulated one is paced
+        // here.
+        if !args.fast && simulated {
             let deadline = wall + period.mul_f64(total as f64);
             if let Some(wait) = deadline.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
@@ -1102,10 +1297,15 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             e.follow_recording_request();
         }
         let trigger_nanos = clock.now_nanos();
-        let pulse = rig
-            .trigger
-            .fire()
-            .map_err(|e| AppError::Internal(format!("trigger: {e}")))?;
+        let pulse = match gpio_trigger.as_mut() {
+            Some(t) => t
+                .fire()
+                .map_err(|e| AppError::Internal(format!("trigger: {e}")))?,
+            None => rig
+                .trigger
+                .fire()
+                .map_err(|e| AppError::Internal(format!("trigger: {e}")))?,
+        };
         grouper.pulse(pulse);
         let t0 = Instant::now();
         // Assemble this pulse's frame set: each camera's frame of this pulse (by its own
@@ -1136,8 +1336,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 let Collected::Frame(buf) = c else { continue };
                 let size = models[slot].intrinsics().size;
                 let (Ok(ir), Ok(depth)) = (
-                    IrFrame::new(size, &buf.ir),
-                    DepthFrame::new(size, buf.depth_units_mm, &buf.depth),
+                    IrFrame::new(size, buf.ir_pixels()),
+                    DepthFrame::new(size, buf.depth_units_mm, buf.depth_pixels()),
                 ) else {
                     continue;
                 };
@@ -1161,6 +1361,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     by_position[k - 1]
                 } else if matches!(collected[slot], Collected::Frame(_)) {
                     CameraOutcome::Unavailable(ErrorKind::BadFrame)
+                } else if cams.is_lost(slot) {
+                    CameraOutcome::Unavailable(ErrorKind::Disconnected)
                 } else {
                     CameraOutcome::Unavailable(ErrorKind::Timeout)
                 };
@@ -1169,7 +1371,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         };
         let mut truths: [Option<&CameraTruth>; 8] = [None; 8];
         for (t, c) in truths.iter_mut().zip(collected.iter()) {
-            if let Collected::Frame(buf) = c {
+            // Real cameras have no truth.
+            if simulated && let Collected::Frame(buf) = c {
                 *t = Some(&buf.truth);
             }
         }
@@ -1179,7 +1382,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         let t2 = Instant::now();
         // Cameras, stamps and (without a model) the simulator's truth.
         truth_frame(&rig, &models, truths, &stats, total as u32, &mut frame);
-        let mut flags = FLAG_SIMULATED;
+        let mut flags = if simulated { FLAG_SIMULATED } else { 0 };
         if flags_incomplete(&stats, models.len()) {
             flags |= FLAG_INCOMPLETE;
         }
@@ -1265,7 +1468,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 let _ = notifier.notify(
                     format!("RELOADING=1\nMONOTONIC_USEC={}", clock.now_nanos() / 1000).as_bytes(),
                 );
-                match prepare_reload(cli, &settings, &live, &nominal_models) {
+                match prepare_reload(cli, &settings, &live, &nominal_models, &serials) {
                     Ok(r) => {
                         if let Some(c) = r.calibration {
                             models = c.models;
@@ -1389,7 +1592,28 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     counts.model_failures = st.model_failures - failures_at_status;
                 }
                 (solved_at_status, failures_at_status) = (st.solved, st.model_failures);
-                if !health.update(&counts, &names).is_empty() {
+                // Cameras lost and back since the last interval, said once each.
+                let mut lost = [false; 8];
+                for (slot, c) in cams.counters.iter().enumerate().take(8) {
+                    lost[slot] = c.lost.load(Ordering::Acquire);
+                    let (losses, rejoins) = (
+                        c.losses.load(Ordering::Relaxed),
+                        c.rejoins.load(Ordering::Relaxed),
+                    );
+                    let seen = &mut camera_events[slot];
+                    let name = names.get(slot).map_or("?", String::as_str);
+                    if losses > seen.0 {
+                        health.say(format!(
+                            "camera {slot} ({name}): lost: {}; the others go on",
+                            c.loss_reason()
+                        ));
+                    }
+                    if rejoins > seen.1 {
+                        health.say(format!("camera {slot} ({name}): rejoined"));
+                    }
+                    *seen = (losses, rejoins);
+                }
+                if !health.update(&counts, &names, &lost).is_empty() {
                     let status = format!(
                         "STATUS={}: {source}, {} cameras{}",
                         health.health().as_str(),
@@ -1434,6 +1658,10 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                             missing_sets: missing_frames[slot],
                             late_frames: late_frames[slot],
                             dropped_frames: cams.dropped(slot),
+                            lost: cams.is_lost(slot),
+                            losses: cams.counters[slot].losses.load(Ordering::Relaxed),
+                            rejoins: cams.counters[slot].rejoins.load(Ordering::Relaxed),
+                            last_loss: cams.counters[slot].loss_reason(),
                         })
                         .collect(),
                     sync: (0..models.len())
@@ -1449,6 +1677,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                                 sync_misses[slot]
                             ))
                         })
+                        .chain(loopback.as_ref().map(|m| {
+                            format!("trigger loop-back line {}: {}", m.line, m.jitter())
+                        }))
                         .collect::<Vec<_>>()
                         .join("; "),
                     calibration: calibration_summary.clone(),
@@ -1485,6 +1716,10 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let _ = notifier.notify(b"STOPPING=1");
     led_stop.store(true, Ordering::Relaxed);
     if let Some(t) = led_thread {
+        let _ = t.join();
+    }
+    hotplug_stop.store(true, Ordering::Relaxed);
+    if let Some(t) = hotplug {
         let _ = t.join();
     }
     handoff.close();

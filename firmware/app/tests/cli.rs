@@ -162,6 +162,76 @@ fn devices_with_none_present_says_so_and_exits_0() {
     assert_eq!(out.status.code(), Some(78));
 }
 
+#[test]
+fn devices_names_what_it_cannot_read_of_a_camera_and_goes_on() {
+    // A D415 in a fake sysfs whose video node does not exist (uvcvideo gone mid-listing).
+    let sys = std::env::temp_dir().join(format!("democap-sys-dev-{}", std::process::id()));
+    let d = sys.join("bus/usb/devices/2-1");
+    std::fs::create_dir_all(d.join("2-1:1.0/video4linux/video97")).unwrap();
+    for (f, v) in [
+        ("idVendor", "8086"),
+        ("idProduct", "0ad3"),
+        ("serial", "843112070123"),
+        ("speed", "5000"),
+    ] {
+        std::fs::write(d.join(f), format!("{v}\n")).unwrap();
+    }
+    let out = democap()
+        .arg("devices")
+        .env("DEMOCAP_SYSFS", &sys)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    assert!(
+        stdout.contains(
+            "camera 0: port 2-1 serial 843112070123 USB3 (5000 Mbit/s) nodes /dev/video97"
+        ),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("camera 0: nodes: /dev/video97: open:"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("board Raspberry Pi 5"), "{stdout}");
+    let _ = std::fs::remove_dir_all(&sys);
+}
+
+#[test]
+fn selftest_without_cameras_says_so_and_exits_69_and_passes_on_the_simulated_rig() {
+    let empty = std::env::temp_dir().join(format!("democap-nosys-st-{}", std::process::id()));
+    let out = democap()
+        .arg("selftest")
+        .env("DEMOCAP_SYSFS", &empty)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(69), "{stderr}");
+    assert!(stderr.contains("no D415 found"), "{stderr}");
+    assert!(stderr.contains("democap selftest --sim"), "{stderr}");
+    // The same checks on the simulated rig: every camera reported, and a pass.
+    let out = democap()
+        .args(["selftest", "--sim", "--seconds", "2"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(stdout.matches("markers per frame").count(), 4, "{stdout}");
+    assert!(stdout.contains("selftest: passed"), "{stdout}");
+    // A bad mode is refused by name.
+    let out = democap()
+        .args(["selftest", "--fps", "45"])
+        .env("DEMOCAP_SYSFS", &empty)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(78));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a D415 depth mode"));
+}
+
 /// `democap run --frames 1 --config FILE` with `text` in FILE (plus `extra` arguments):
 /// (exit code, stderr).
 fn run_with_config(cfg: &std::path::Path, text: &str, extra: &[&str]) -> (Option<i32>, String) {

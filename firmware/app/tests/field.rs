@@ -183,9 +183,58 @@ fn start_up_says_which_cameras_are_on_the_bus() {
     };
     let with_camera = run(&root);
     assert!(
-        with_camera.contains("1 D415 on the bus (port 2-1 serial 823112060123), but this build cannot stream from them yet; running the simulated rig"),
+        with_camera.contains("1 D415 on the bus (port 2-1 serial 823112060123), not used: --model off streams the simulator's truth"),
         "{with_camera}"
     );
+    assert!(
+        with_camera.contains("running the simulated rig"),
+        "{with_camera}"
+    );
+    // Asked for the D415s: this one cannot be brought up (uvcvideo has given it no video
+    // node), which is said with the camera named, and the box exits 69 rather than pretend.
+    let out = Command::new(env!("CARGO_BIN_EXE_democap"))
+        .args(["run", "--frames", "3", "--cameras", "d415", "--udp", "off"])
+        .args(["--http", "off", "--discovery", "off"])
+        .env("DEMOCAP_SYSFS", &root)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(69), "{stderr}");
+    assert!(
+        stderr.contains(
+            "none could be brought up: port 2-1 serial 823112060123: camera at 2-1: no video nodes"
+        ),
+        "{stderr}"
+    );
+    // With the simulator's truth the D415s cannot be used, and a bad choice is named.
+    for (flags, code, says) in [
+        (
+            &["--cameras", "d415", "--model", "off"][..],
+            78,
+            "real cameras need the model",
+        ),
+        (&["--cameras", "kinect"][..], 78, "rig.cameras = \"kinect\""),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_democap"))
+            .args([
+                "run",
+                "--frames",
+                "3",
+                "--udp",
+                "off",
+                "--http",
+                "off",
+                "--discovery",
+                "off",
+            ])
+            .args(flags)
+            .env("DEMOCAP_SYSFS", &root)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(code), "{flags:?}: {stderr}");
+        assert!(stderr.contains(says), "{flags:?}: {stderr}");
+    }
     let none = run(&root.join("nothing-here"));
     assert!(none.contains("no D415 on the bus"), "{none}");
     std::fs::remove_dir_all(&root).unwrap();

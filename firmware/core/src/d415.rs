@@ -216,6 +216,25 @@ pub fn parse_reply(reply: &[u8], op: u32) -> Result<&[u8], D415Error> {
     Ok(&reply[4..])
 }
 
+/// Where the UVC extension-unit transport's 1024-byte reply buffer holds the reply length.
+pub const XU_REPLY_LENGTH_OFFSET: usize = 1020;
+
+/// The reply inside the extension unit's GET_CUR buffer: its first `length + 4` bytes, where
+/// `length` is the u32 at [`XU_REPLY_LENGTH_OFFSET`] (librealsense's rule). A length that
+/// runs into the length field itself is refused as garbled.
+pub fn xu_reply(buf: &[u8]) -> Result<&[u8], D415Error> {
+    need(buf, HWM_MAX_BYTES)?;
+    let length = u32_le(buf, XU_REPLY_LENGTH_OFFSET) as usize;
+    let total = length.saturating_add(4);
+    if total > XU_REPLY_LENGTH_OFFSET {
+        return Err(D415Error::TableSize {
+            announced: length as u32,
+            got: XU_REPLY_LENGTH_OFFSET - 4,
+        });
+    }
+    Ok(&buf[..total])
+}
+
 /// The GVD (device info) fields the box uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct DeviceInfo {
@@ -402,6 +421,33 @@ pub fn parse_metadata(buf: &[u8]) -> Result<FrameMetadata, D415Error> {
 mod tests {
     use super::*;
     use std::vec::Vec;
+
+    #[test]
+    fn the_extension_unit_reply_is_cut_by_its_length_field() {
+        let mut buf = [0u8; 1024];
+        buf[..4].copy_from_slice(&opcode::GVD.to_le_bytes());
+        buf[4..8].copy_from_slice(&[1, 2, 3, 4]);
+        buf[1020..].copy_from_slice(&4u32.to_le_bytes());
+        let r = xu_reply(&buf).unwrap();
+        assert_eq!(r, &buf[..8]);
+        assert_eq!(parse_reply(r, opcode::GVD).unwrap(), &[1, 2, 3, 4]);
+        // A garbled length, and a short buffer.
+        buf[1020..].copy_from_slice(&5000u32.to_le_bytes());
+        assert!(matches!(
+            xu_reply(&buf),
+            Err(D415Error::TableSize {
+                announced: 5000,
+                ..
+            })
+        ));
+        assert_eq!(
+            xu_reply(&buf[..100]),
+            Err(D415Error::Short {
+                needed: 1024,
+                got: 100
+            })
+        );
+    }
 
     #[test]
     fn getintcal_25_packet_is_byte_exact() {

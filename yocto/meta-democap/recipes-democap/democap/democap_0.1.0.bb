@@ -9,6 +9,10 @@ LICENSE = "MIT | Apache-2.0"
 LIC_FILES_CHKSUM = "file://Cargo.toml;beginline=21;endline=21;md5=86b31c7756a1a7962f28b62856ed4f05"
 CVE_PRODUCT = "democap"
 
+# The v4l crate's bindgen needs libclang (oe-core's clang-native) and the target's kernel
+# UAPI headers (see LIBCLANG_PATH below).
+DEPENDS += "clang-native linux-libc-headers"
+
 # The source is the tree this layer lives in (conf/layer.conf: DEMOCAP_SRC_DIR); a release
 # build fetches a tag instead: DEMOCAP_SRC_URI = "git://HOST/democap.git;protocol=https;branch=main"
 # with SRCREV set to the tag's commit.
@@ -27,6 +31,12 @@ inherit cargo systemd useradd
 # Only the box's binary, from the workspace.
 CARGO_SRC_DIR = "firmware/app"
 CARGO_BUILD_FLAGS += "--bin democap"
+
+# The v4l crate's bindings are made by bindgen at build time: libclang from oe-core's
+# clang-native, the kernel UAPI headers (videodev2.h) of the target sysroot. rusb builds its
+# libusb from source (the vendored feature): no libusb package is needed.
+export LIBCLANG_PATH = "${STAGING_LIBDIR_NATIVE}"
+export BINDGEN_EXTRA_CLANG_ARGS = "--sysroot=${STAGING_DIR_TARGET}"
 
 SYSTEMD_SERVICE:${PN} = "democap.service"
 SYSTEMD_AUTO_ENABLE:${PN} = "enable"
