@@ -170,7 +170,18 @@ impl V4l2Stream {
                 .set_params(&params)
                 .map_err(|e| err("set frame rate", e))?;
         }
-        let mut stream = MmapStream::new(device.handle(), kernel::BUF_TYPE_VIDEO_CAPTURE, buffers)
+        Self::start(node, device, kernel::BUF_TYPE_VIDEO_CAPTURE, buffers)
+    }
+
+    /// Maps `buffers` driver buffers of `buf_type` and starts streaming.
+    fn start(
+        node: &Path,
+        device: v4l::Device,
+        buf_type: u32,
+        buffers: u32,
+    ) -> Result<Self, CameraError> {
+        let err = |what: &str, e: io::Error| CameraError::from_io(what, node, &e);
+        let mut stream = MmapStream::new(device.handle(), buf_type, buffers)
             .map_err(|e| err("request buffers", e))?;
         stream.start().map_err(|e| err("start streaming", e))?;
         Ok(Self {
@@ -198,14 +209,7 @@ impl V4l2Stream {
                 ),
             ));
         }
-        let mut stream = MmapStream::new(device.handle(), kernel::BUF_TYPE_META_CAPTURE, buffers)
-            .map_err(|e| err("request buffers", e))?;
-        stream.start().map_err(|e| err("start streaming", e))?;
-        Ok(Self {
-            node: node.to_path_buf(),
-            stream,
-            _device: device,
-        })
+        Self::start(node, device, kernel::BUF_TYPE_META_CAPTURE, buffers)
     }
 
     pub fn node(&self) -> &Path {

@@ -430,6 +430,44 @@ impl<C: Camera> SlotFaults<C> {
     }
 }
 
+/// The camera's next frame in a hand-off buffer (a free one, or the oldest unread one:
+/// dropped, counted): lent when the camera lends its buffers (the ones this hand-off buffer
+/// held before go back to the driver), copied otherwise. `Ok(None)`: no buffer to fill, or
+/// a frame of another size than the buffer's (a replacement camera in another mode).
+fn fill<C: Camera>(
+    live: &mut C,
+    h: &Handoff<CameraBuf>,
+) -> Result<Option<Box<CameraBuf>>, C::Error> {
+    if let Some(next) = live.next_lent() {
+        let frame = next?;
+        let Some(mut buf) = h.acquire() else {
+            live.give_back(frame);
+            return Ok(None);
+        };
+        if let Some(old) = buf.lent.take() {
+            live.give_back(old);
+        }
+        buf.meta = frame.meta;
+        buf.depth_units_mm = frame.depth_units_mm;
+        buf.lent = Some(frame);
+        return Ok(Some(buf));
+    }
+    let f = live.next_frame()?;
+    let Some(mut buf) = h.acquire() else {
+        return Ok(None);
+    };
+    let (ir, depth) = (f.ir.pixels(), f.depth.pixels());
+    if ir.len() != buf.ir.len() || depth.len() != buf.depth.len() {
+        h.release(buf);
+        return Ok(None);
+    }
+    buf.meta = f.meta;
+    buf.ir.copy_from_slice(ir);
+    buf.depth.copy_from_slice(depth);
+    buf.depth_units_mm = f.depth.depth_units_mm();
+    Ok(Some(buf))
+}
+
 /// One camera's thread: frames into the hand-off; on loss, waits for the camera to rejoin.
 fn camera_loop<C: Camera>(
     cam: C,
@@ -472,72 +510,13 @@ fn camera_loop<C: Camera>(
         let Some(live) = cam.as_mut() else {
             continue;
         };
-        // A camera that lends its buffers: no copy.
-        if let Some(next) = live.next_lent() {
-            match next {
-                Ok(frame) => {
-                    let Some(mut buf) = h.acquire() else {
-                        c.errors.fetch_add(1, Ordering::Relaxed);
-                        live.give_back(frame);
-                        std::thread::sleep(Duration::from_millis(5));
-                        continue;
-                    };
-                    // The buffers this hand-off slot held before go back to the driver.
-                    if let Some(old) = buf.lent.take() {
-                        live.give_back(old);
-                    }
-                    buf.meta = frame.meta;
-                    buf.depth_units_mm = frame.depth_units_mm;
-                    buf.lent = Some(frame);
-                    if let Some(d) = faults.delay {
-                        std::thread::sleep(d);
-                    }
-                    h.publish(buf);
-                    c.delivered.fetch_add(1, Ordering::Relaxed);
-                    frames += 1;
-                    if frames == warm_up_frames {
-                        set_role(Role::Hot);
-                    }
-                }
-                Err(e) => {
-                    match e.kind() {
-                        ErrorKind::Timeout => {}
-                        ErrorKind::Disconnected => {
-                            c.lose(e.to_string());
-                            cam = None;
-                        }
-                        _ => {
-                            c.errors.fetch_add(1, Ordering::Relaxed);
-                        }
-                    }
-                    std::thread::sleep(Duration::from_micros(200));
-                }
-            }
-            continue;
-        }
-        let mut buf = match live.next_frame() {
-            Ok(f) => {
-                // A free buffer, or the oldest unread one (dropped, counted).
-                let Some(mut buf) = h.acquire() else {
-                    // Only when the hand-off's lock is poisoned.
-                    c.errors.fetch_add(1, Ordering::Relaxed);
-                    std::thread::sleep(Duration::from_millis(5));
-                    continue;
-                };
-                buf.meta = f.meta;
-                let (ir, depth) = (f.ir.pixels(), f.depth.pixels());
-                if ir.len() == buf.ir.len() && depth.len() == buf.depth.len() {
-                    buf.ir.copy_from_slice(ir);
-                    buf.depth.copy_from_slice(depth);
-                } else {
-                    // A replacement camera in another mode: refused, not copied out of
-                    // bounds.
-                    c.errors.fetch_add(1, Ordering::Relaxed);
-                    h.release(buf);
-                    continue;
-                }
-                buf.depth_units_mm = f.depth.depth_units_mm();
-                buf
+        let filled = match fill(live, h) {
+            Ok(Some(buf)) => buf,
+            // No buffer (a poisoned hand-off) or a frame of another size: counted.
+            Ok(None) => {
+                c.errors.fetch_add(1, Ordering::Relaxed);
+                std::thread::sleep(Duration::from_millis(5));
+                continue;
             }
             Err(e) => {
                 match e.kind() {
@@ -555,6 +534,7 @@ fn camera_loop<C: Camera>(
                 continue;
             }
         };
+        let mut buf = filled;
         // A real camera has no truth: the buffer keeps its default (empty) one.
         if let Some(t) = live.truth() {
             buf.truth.clone_from(t);

@@ -1306,6 +1306,13 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 .fire()
                 .map_err(|e| AppError::Internal(format!("trigger: {e}")))?,
         };
+        // The GPIO trigger waited for its deadline: the frame's trigger stamp is the pulse's
+        // own (recorded as the line went high).
+        let trigger_nanos = if simulated {
+            trigger_nanos
+        } else {
+            pulse.time_nanos
+        };
         grouper.pulse(pulse);
         let t0 = Instant::now();
         // Assemble this pulse's frame set: each camera's frame of this pulse (by its own
@@ -1773,7 +1780,12 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 incomplete_sets,
                 camera_missing: missing_frames.clone(),
                 camera_late: late_frames.clone(),
-                state_changes: health.said.clone(),
+                state_changes: health
+                    .said
+                    .iter()
+                    .cloned()
+                    .chain(hotplug_said.lock().map(|s| s.clone()).unwrap_or_default())
+                    .collect(),
                 led_switches: sim_led
                     .as_ref()
                     .map_or(0, |r| r.switches.load(Ordering::Relaxed)),
