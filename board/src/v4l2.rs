@@ -264,6 +264,8 @@ pub struct FakeStream {
     pub lent: usize,
     /// Buffers given back.
     pub returned: usize,
+    /// Wait this long in each `advance` (a camera's frame period, for tests that stream).
+    pub pace: Option<Duration>,
 }
 
 impl FakeStream {
@@ -293,6 +295,9 @@ impl FakeStream {
 
 impl FrameStream for FakeStream {
     fn advance(&mut self, _timeout: Duration) -> Result<BufInfo, CameraError> {
+        if let Some(p) = self.pace {
+            std::thread::sleep(p);
+        }
         match self.script.pop_front() {
             Some(Ok((info, words))) => {
                 self.held = words;
@@ -650,14 +655,17 @@ pub fn d4xx_buffer(frame_counter: u32, pts_micros: u32, sensor_timestamp_micros:
 
 /// A D415 over scripted streams (tests, replays): `frames` pairs of depth and IR with
 /// metadata, frame counters from `first_counter`, 11 ms apart; IR pixels hold the counter's
-/// low byte, depth pixels 1000 + the counter.
+/// low byte, depth pixels 1000 + the counter. `pace`: how long each depth frame takes to
+/// arrive (none: as fast as they are asked for).
 pub fn scripted_camera(
     id: u8,
     intrinsics: Intrinsics,
     first_counter: u32,
     frames: u32,
+    pace: Option<Duration>,
 ) -> D415Camera<FakeStream> {
     let mut streams = [(); 4].map(|_| FakeStream::default());
+    streams[0].pace = pace;
     let pixels = intrinsics.size.pixel_count();
     for k in 0..frames {
         let fc = first_counter + k;

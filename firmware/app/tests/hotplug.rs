@@ -202,7 +202,7 @@ fn a_d415_lends_its_driver_buffers_to_the_pipeline_without_a_copy() {
         ppx: 2.0,
         ppy: 1.0,
     };
-    let cam = scripted_camera(3, intrinsics, 100, 30);
+    let cam = scripted_camera(3, intrinsics, 100, 30, None);
     let (cams, _rejoin) = CameraThreads::start(vec![cam], &[], u64::MAX).unwrap();
     let mut seen = Vec::new();
     let start = Instant::now();
