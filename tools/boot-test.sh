@@ -62,15 +62,16 @@ export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
 export BINDGEN_EXTRA_CLANG_ARGS_aarch64_unknown_linux_gnu="--sysroot=/usr/aarch64-linux-gnu"
 say "cross-building democap for $target"
 cargo build --locked -q -p democap --bin democap --target $target
-# The board crate's kernel tests (GPIO chip, V4L2 node), run in the guest against its
-# kernel's drivers.
+# The board crate's kernel tests (GPIO chip, V4L2 node, USB gadget), run in the guest
+# against its kernel's drivers.
 kernel_tests=$(cargo test --locked -q -p democap-board --test gpio_trigger --test v4l2_node \
+    --test usb_gadget \
     --target $target --no-run --message-format=json 2>/dev/null \
     | python3 -c 'import json,sys
 for l in sys.stdin:
     m=json.loads(l)
     if m.get("reason")=="compiler-artifact" and m.get("executable"): print(m["executable"])')
-[ "$(wc -w <<<"$kernel_tests")" = 2 ] || { say "FAILED: the kernel test binaries were not built"; exit 1; }
+[ "$(wc -w <<<"$kernel_tests")" = 3 ] || { say "FAILED: the kernel test binaries were not built"; exit 1; }
 
 # 4. What the Yocto recipe installs, into the guest; the guest's changes to the config.
 y=yocto/meta-democap/recipes-democap/democap/files

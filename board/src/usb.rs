@@ -191,6 +191,12 @@ fn transport_error(e: rusb::Error) -> crate::d415::TransportError {
 impl BulkTransport {
     /// Opens the D415 at `port_path` and claims interface 5.
     pub fn open(port_path: &str) -> Result<Self, String> {
+        Self::open_interface(port_path, HWM_INTERFACE)
+    }
+
+    /// Opens the device at `port_path` and claims the bulk pair of `interface` (interface 5
+    /// on a D415; tests use an emulated device's own).
+    pub fn open_interface(port_path: &str, interface_number: u8) -> Result<Self, String> {
         let list = usb_devices()?;
         let device = list
             .iter()
@@ -200,7 +206,10 @@ impl BulkTransport {
             .active_config_descriptor()
             .map_err(|e| format!("{port_path}: configuration descriptor: {e}"))?;
         let mut endpoints = (None, None);
-        for interface in config.interfaces().filter(|i| i.number() == HWM_INTERFACE) {
+        for interface in config
+            .interfaces()
+            .filter(|i| i.number() == interface_number)
+        {
             for alt in interface.descriptors() {
                 for ep in alt.endpoint_descriptors() {
                     if ep.transfer_type() != rusb::TransferType::Bulk {
@@ -215,8 +224,8 @@ impl BulkTransport {
         }
         let (Some(endpoint_out), Some(endpoint_in)) = endpoints else {
             return Err(format!(
-                "{port_path}: interface {HWM_INTERFACE} has no bulk endpoint pair (not a D415, \
-                 or firmware in recovery mode)"
+                "{port_path}: interface {interface_number} has no bulk endpoint pair (not a \
+                 D415, or firmware in recovery mode)"
             ));
         };
         let handle = device.open().map_err(|e| {
@@ -225,9 +234,9 @@ impl BulkTransport {
                 TransportErrorText(transport_error(e))
             )
         })?;
-        handle.claim_interface(HWM_INTERFACE).map_err(|e| {
+        handle.claim_interface(interface_number).map_err(|e| {
             format!(
-                "{port_path}: claim interface {HWM_INTERFACE}: {}",
+                "{port_path}: claim interface {interface_number}: {}",
                 TransportErrorText(transport_error(e))
             )
         })?;

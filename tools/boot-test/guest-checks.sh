@@ -97,4 +97,32 @@ if modprobe vivid n_devs=1 node_types=0x20001 2>/tmp/vivid.err; then
 else
     say "vivid: cannot load: $(cat /tmp/vivid.err)"
 fi
+# USB: an emulated D415 (VID:PID 8086:0ad3, super speed, one Loopback function) on the
+# kernel's dummy host controller, made with configfs; democap's sysfs and libusb discovery,
+# bulk transport and hot-plug run against it (the board crate's usb_gadget test).
+G=/sys/kernel/config/usb_gadget/d415
+if modprobe dummy_hcd is_super_speed=1 2>/tmp/usb.err && modprobe libcomposite 2>>/tmp/usb.err \
+    && modprobe usb_f_ss_lb 2>>/tmp/usb.err; then
+    mountpoint -q /sys/kernel/config || mount -t configfs none /sys/kernel/config
+    mkdir -p $G/strings/0x409 $G/configs/c.1/strings/0x409 $G/functions/Loopback.0
+    echo 0x8086 > $G/idVendor
+    echo 0x0ad3 > $G/idProduct
+    echo DEMOCAPFAKE01 > $G/strings/0x409/serialnumber
+    echo "democap emulated D415" > $G/strings/0x409/product
+    echo "loop-back" > $G/configs/c.1/strings/0x409/configuration
+    ln -sf $G/functions/Loopback.0 $G/configs/c.1/
+    ls /sys/class/udc | head -1 > $G/UDC
+    sleep 2
+    for t in /opt/democap-tests/usb_gadget-*; do
+        if DEMOCAP_FAKE_D415_GADGET=$G "$t" --include-ignored --test-threads 1 --nocapture > /tmp/usb-tests.log 2>&1; then
+            say "democap USB tests on an emulated D415 ($(cat $G/UDC)): $(grep -E '^test result' /tmp/usb-tests.log); $(grep -a 'emulated D415 at' /tmp/usb-tests.log | head -1)"
+        else
+            say "democap USB tests FAILED: $(tr '\n' ' ' < /tmp/usb-tests.log | tail -c 1500) kernel: $(dmesg | grep -iE 'dummy|gadget|usb' | tail -6 | tr '\n' ' ')"
+        fi
+    done
+    echo "" > $G/UDC 2>/dev/null || true
+else
+    say "USB gadget: cannot load dummy_hcd/libcomposite/usb_f_ss_lb: $(cat /tmp/usb.err)"
+fi
+
 say "done"
