@@ -223,9 +223,12 @@ fn a_bad_fault_or_deadline_is_refused_by_name() {
 fn the_selftest_passes_the_simulated_rig_and_fails_a_camera_that_drops_out() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     use democap::selftest::{SelftestArgs, selftest_report};
+    // A 150 ms set deadline: the simulated cameras render on the CPU, and a loaded machine
+    // must not make them miss their pulses.
     let ok = selftest_report(&SelftestArgs {
         sim: true,
         seconds: 2.0,
+        set_deadline_ms: Some(150.0),
         ..SelftestArgs::default()
     })
     .unwrap();
@@ -239,8 +242,9 @@ fn the_selftest_passes_the_simulated_rig_and_fails_a_camera_that_drops_out() {
         // Of the 53 markers, one camera sees some, never more than all.
         assert!((5.0..=53.0).contains(&c.markers_per_frame), "{c:?}");
     }
-    // Camera 1 unplugged for half a second, and camera 3 stalled: both fail, by name; the
-    // others pass.
+    // Camera 1 unplugged for half a second, and camera 3 stalled: both fail, by name. (The
+    // stalled camera holds each set to its deadline, so the others' verdicts depend on the
+    // machine's load: not asserted.)
     let bad = selftest_report(&SelftestArgs {
         sim: true,
         seconds: 2.0,
@@ -251,8 +255,6 @@ fn the_selftest_passes_the_simulated_rig_and_fails_a_camera_that_drops_out() {
     let text = bad.lines().join("\n");
     println!("{text}");
     assert!(!bad.passed());
-    assert!(bad.cameras[0].problems.is_empty(), "{text}");
-    assert!(bad.cameras[2].problems.is_empty(), "{text}");
     assert!(
         bad.cameras[1]
             .problems

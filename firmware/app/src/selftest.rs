@@ -50,6 +50,10 @@ pub struct SelftestArgs {
     pub laser_power_mw: u16,
     #[arg(long, default_value_t = 16)]
     pub gain: i32,
+    /// How long a frame set waits for its cameras (default: 90 % of the frame period). The
+    /// simulated cameras render their images on the CPU: on a loaded machine give them more.
+    #[arg(long)]
+    pub set_deadline_ms: Option<f64>,
 }
 
 impl Default for SelftestArgs {
@@ -65,6 +69,7 @@ impl Default for SelftestArgs {
             exposure_micros: 1000,
             laser_power_mw: 150,
             gain: 16,
+            set_deadline_ms: None,
         }
     }
 }
@@ -159,6 +164,13 @@ pub fn selftest_report(args: &SelftestArgs) -> Result<SelftestReport, AppError> 
             args.seconds
         )));
     }
+    if let Some(ms) = args.set_deadline_ms
+        && !(ms.is_finite() && ms > 0.0 && ms <= 10_000.0)
+    {
+        return Err(AppError::Config(format!(
+            "--set-deadline-ms {ms}: must be above 0 and at most 10000"
+        )));
+    }
     let faults = args
         .sim_fault
         .iter()
@@ -194,6 +206,7 @@ fn sim(args: &SelftestArgs, faults: &[Fault]) -> Result<SelftestReport, AppError
         &mut rig.trigger,
         true,
         args.seconds,
+        args.set_deadline_ms,
         faults,
     )
 }
@@ -281,6 +294,7 @@ fn real(args: &SelftestArgs) -> Result<SelftestReport, AppError> {
             &mut t,
             false,
             args.seconds,
+            args.set_deadline_ms,
             &[],
         )?,
         Err(e) => {
@@ -330,11 +344,14 @@ fn stream<C: Camera, T: Trigger>(
     trigger: &mut T,
     pace: bool,
     seconds: f64,
+    set_deadline_ms: Option<f64>,
     faults: &[Fault],
 ) -> Result<SelftestReport, AppError> {
     let rate = trigger.frame_rate_hz();
     let period = Duration::from_secs_f64(1.0 / f64::from(rate));
     let n = cameras.len();
+    let set_deadline =
+        set_deadline_ms.map_or(period.mul_f64(0.9), |ms| Duration::from_secs_f64(ms / 1e3));
     let (cams, _rejoin) = CameraThreads::start(cameras, faults, u64::MAX)?;
     let mut grouper = FrameGrouper::new(rate);
     let config = DetectorConfig::default();
@@ -358,7 +375,7 @@ fn stream<C: Camera, T: Trigger>(
             .map_err(|e| AppError::Internal(format!("trigger: {e}")))?;
         pulses += 1;
         grouper.pulse(pulse);
-        let deadline = Instant::now() + period.mul_f64(0.9);
+        let deadline = Instant::now() + set_deadline;
         for slot in 0..n {
             let g = &mut grouper;
             let got = cams.collect(
