@@ -792,6 +792,27 @@ fn load_model(choice: &ModelChoice, view_threads: u8) -> Result<Option<Solver>, 
     }
 }
 
+/// Each brought-up camera's id: the one the calibration file gives its serial, else its
+/// place on the bus. (A camera the file does not know then meets the file's serial check,
+/// which asks for a recalibration.)
+fn camera_ids(calibration: Option<&std::path::Path>, serials: &[&str]) -> Vec<u8> {
+    let known: Vec<(String, u8)> = calibration
+        .and_then(|p| std::fs::read_to_string(p).ok())
+        .and_then(|t| CalibrationFile::from_toml(&t).ok())
+        .map(|f| f.camera.iter().map(|c| (c.serial.clone(), c.id)).collect())
+        .unwrap_or_default();
+    serials
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            known
+                .iter()
+                .find(|(serial, _)| serial == s)
+                .map_or(i as u8, |(_, id)| *id)
+        })
+        .collect()
+}
+
 pub(crate) fn apply_scheduling(s: &crate::config::Scheduling, thread: &str) {
     if s.lock_memory
         && let Err(e) = democap_board::realtime::lock_memory()
@@ -1082,22 +1103,27 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let mut loopback = None;
     if let Some((up, trigger, setup, _failed, monitor)) = real {
         loopback = monitor;
+        // Camera ids: the calibration file's, by serial, so a rig that starts with a camera
+        // missing keeps its numbering; else the order on the bus.
+        let bus_serials: Vec<&str> = up.iter().map(|(usb, _)| usb.serial.as_str()).collect();
+        let ids = camera_ids(args.calibration.as_deref(), &bus_serials);
         let rig_poses = nominal_models.clone();
         nominal_models = up
             .iter()
-            .enumerate()
-            .map(|(i, (_, s))| {
+            .zip(&ids)
+            .map(|((_, s), id)| {
                 let pose = rig_poses
-                    .get(i)
+                    .iter()
+                    .find(|m| m.id() == *id)
                     .map_or(glam::Affine3A::IDENTITY, |m| *m.world_from_camera());
-                CameraModel::new(i as u8, s.camera.intrinsics(), pose)
+                CameraModel::new(*id, s.camera.intrinsics(), pose)
             })
             .collect::<Result<_, _>>()
             .map_err(|e| AppError::Internal(format!("camera model: {e:?}")))?;
         serials = up
             .iter()
-            .enumerate()
-            .map(|(i, (usb, _))| (i as u8, usb.serial.clone()))
+            .zip(&ids)
+            .map(|((usb, _), id)| (*id, usb.serial.clone()))
             .collect();
         frame_rate_hz = setup.mode.fps as f32;
         if args.set_deadline_ms.is_none() {
@@ -1818,4 +1844,46 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         report.processing_ms_max,
     );
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use democap_calib::file::CameraEntry;
+
+    #[test]
+    fn cameras_keep_the_calibrations_ids_when_one_is_missing_at_start_up() {
+        let entry = |id: u8, serial: &str| CameraEntry {
+            id,
+            serial: serial.into(),
+            rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            translation_mm: [0.0; 3],
+            width: 848,
+            height: 480,
+            fx: 600.0,
+            fy: 600.0,
+            ppx: 424.0,
+            ppy: 240.0,
+            residual_px: 0.1,
+            residual_mm: 0.5,
+            samples: 100,
+            covered_cells: 10,
+            grade: "good".into(),
+        };
+        let file = CalibrationFile {
+            format: 1,
+            date: "2026-12-13T00:00:00Z".into(),
+            reference_camera: 0,
+            wand_length_rms_mm: 1.0,
+            camera: vec![entry(0, "A"), entry(1, "B"), entry(2, "C"), entry(3, "D")],
+        };
+        let path = std::env::temp_dir().join(format!("democap-ids-{}.toml", std::process::id()));
+        std::fs::write(&path, file.to_toml().unwrap()).unwrap();
+        // Camera B is not on the bus: C and D keep 2 and 3.
+        assert_eq!(camera_ids(Some(&path), &["A", "C", "D"]), [0, 2, 3]);
+        // No file yet: the order on the bus.
+        assert_eq!(camera_ids(None, &["C", "A"]), [0, 1]);
+        let _ = std::fs::remove_file(&path);
+    }
 }
