@@ -66,6 +66,30 @@ fn a_kernel_node_streams_grey_by_mmap_with_sequences_and_times() {
 
 #[test]
 #[ignore = "needs a V4L2 capture node (DEMOCAP_V4L2_NODE), e.g. vivid in the boot test"]
+fn integer_controls_are_set_and_read_back_with_the_raw_ioctl() {
+    use democap_board::kernel::{get_control, set_control};
+    use democap_board::v4l2::controls::CID_GAIN;
+    use std::os::fd::AsRawFd;
+    const CID_AUTOGAIN: u32 = 0x0098_0912;
+    let path = node("DEMOCAP_V4L2_NODE").expect("DEMOCAP_V4L2_NODE");
+    let f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&path)
+        .unwrap();
+    let fd = f.as_raw_fd();
+    // Manual gain, as the markers need it (vivid has the standard gain controls).
+    set_control(fd, CID_AUTOGAIN, 0).unwrap();
+    for gain in [42, 7] {
+        set_control(fd, CID_GAIN, gain).unwrap();
+        assert_eq!(get_control(fd, CID_GAIN).unwrap(), gain);
+    }
+    // A control the node does not have is the kernel's error, not a silent success.
+    assert!(set_control(fd, 0x0098_09ff, 1).is_err());
+}
+
+#[test]
+#[ignore = "needs a V4L2 capture node (DEMOCAP_V4L2_NODE), e.g. vivid in the boot test"]
 fn hardware_monitor_over_a_node_without_the_extension_unit_says_so() {
     let path = node("DEMOCAP_V4L2_NODE").expect("DEMOCAP_V4L2_NODE");
     let mut hwm = Hwm::new(XuTransport::open(&path).unwrap());
