@@ -433,10 +433,13 @@ mod tests {
             return;
         };
         use std::os::fd::AsRawFd;
+        // ENOTTY from a kernel; ENOSYS from qemu-user, which passes no ioctl it does not
+        // know (the aarch64 cross-test).
+        let refused = |e: &io::Error| matches!(e.raw_os_error(), Some(libc::ENOTTY | libc::ENOSYS));
         let e = query_caps(f.as_raw_fd()).map(|_| ()).unwrap_err();
-        assert_eq!(e.raw_os_error(), Some(libc::ENOTTY), "{e}");
+        assert!(refused(&e), "{e}");
         let e = xu_query(f.as_raw_fd(), 3, 1, uvc_query::GET_CUR, &mut [0; 1024]).unwrap_err();
-        assert_eq!(e.raw_os_error(), Some(libc::ENOTTY), "{e}");
+        assert!(refused(&e), "{e}");
     }
 
     #[test]
