@@ -167,8 +167,10 @@ impl XuTransport {
 }
 
 fn xu_error(node: &std::path::Path, what: &str, e: &std::io::Error) -> TransportError {
+    if crate::kernel::is_unplugged(e) {
+        return TransportError::Disconnected;
+    }
     match e.raw_os_error() {
-        Some(libc::ENODEV | libc::ENXIO | libc::ESHUTDOWN) => TransportError::Disconnected,
         Some(libc::ETIMEDOUT) => TransportError::Timeout,
         Some(libc::ENOTTY | libc::EINVAL | libc::ENOENT) => TransportError::Other(format!(
             "{}: {what}: {e} (not a D415 depth node: no HWM extension unit)",

@@ -34,6 +34,14 @@ fn ioctl<T>(fd: c_int, request: vidioc::_IOC_TYPE, arg: &mut T) -> io::Result<()
     unsafe { v4l::v4l2::ioctl(fd, request, (arg as *mut T).cast::<c_void>()) }
 }
 
+/// The errors a vanished device (unplugged, its node removed) gives on its open file.
+pub fn is_unplugged(e: &io::Error) -> bool {
+    matches!(
+        e.raw_os_error(),
+        Some(libc::ENODEV | libc::ENXIO | libc::ESHUTDOWN)
+    )
+}
+
 fn zeroed<T: Copy>() -> T {
     // SAFETY: only used for the kernel's plain-old-data structs (integers, arrays, unions of
     // those, null pointers), for which all-zero is the documented initial value.

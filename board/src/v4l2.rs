@@ -47,9 +47,9 @@ impl CameraError {
     pub fn from_io(what: &str, node: &Path, e: &io::Error) -> Self {
         let kind = match (e.kind(), e.raw_os_error()) {
             (io::ErrorKind::TimedOut, _) => ErrorKind::Timeout,
-            (_, Some(libc::ENODEV | libc::ENXIO | libc::ESHUTDOWN | libc::ENOENT)) => {
-                ErrorKind::Disconnected
-            }
+            _ if kernel::is_unplugged(e) => ErrorKind::Disconnected,
+            // A node that is gone from /dev when reopened.
+            (_, Some(libc::ENOENT)) => ErrorKind::Disconnected,
             (_, Some(libc::EBUSY)) => ErrorKind::Busy,
             _ => ErrorKind::Other,
         };
