@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Scores the shipped models with the project's eval tool (docs/accuracy.md, model/README.md):
 # int8 and fp32 on Bandai val and test and on the SFU real-placement set, and int8 on test
-# with only 3 and 2 of the 4 cameras. Needs the dataset splits in target/datasets (made by
+# with only 3 and 2 of the 4 cameras, and int8 on every 16th sample of the train split itself
+# (how well the model fits what it was trained on). Needs the dataset splits in target/datasets (made by
 # democap-dataset). Writes predictions and JSON reports under target/eval/ and prints the
 # comparison table.
 set -euo pipefail
@@ -14,15 +15,21 @@ cargo build -q --release --locked -p democap-tools --bin democap-eval
 EVAL=target/release/democap-eval
 py() { (cd model && OMP_NUM_THREADS=1 ../.venv/bin/python -m democap_model.predict "$@"); }
 reports=()
+pids=()
 for split in val test sfu; do
     py split --dataset "../$DS/$split" --model democap-int8.onnx --out "../$OUT/int8-$split" \
         --model democap-fp32.onnx --out "../$OUT/fp32-$split" &
+    pids+=($!)
 done
 for cams in 3 2; do
     py split --dataset "../$DS/test" --cameras "$cams" --model democap-int8.onnx \
         --out "../$OUT/int8-test-${cams}cams" &
+    pids+=($!)
 done
-wait
+py split --dataset "../$DS/train" --every 16 --model democap-int8.onnx \
+    --out "../$OUT/int8-train-every16" &
+pids+=($!)
+for p in "${pids[@]}"; do wait "$p"; done   # a failed prediction stops the script
 for split in val test sfu; do
     for p in int8 fp32; do
         $EVAL score --dataset "$DS/$split" --predictions "$OUT/$p-$split" --name "$p" \
@@ -35,4 +42,7 @@ for cams in 3 2; do
         --name "int8, $cams of 4 cameras" --json "$OUT/int8-test-${cams}cams.json" >/dev/null
     reports+=("$OUT/int8-test-${cams}cams.json")
 done
+$EVAL score --dataset "$DS/train" --every 16 --predictions "$OUT/int8-train-every16" \
+    --name "int8, on its training data" --json "$OUT/int8-train-every16.json" >/dev/null
+reports+=("$OUT/int8-train-every16.json")
 $EVAL compare "${reports[@]}"

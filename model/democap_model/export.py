@@ -25,7 +25,7 @@ import torch
 
 from . import split_views
 from .data import Dataset, DataError
-from .net import Exported, MarkersToPose, NetConfig
+from .net import Exported, MarkersToPose, NetConfig, build
 from .render import VIEW_SIZE
 
 INPUT = "views"
@@ -88,15 +88,19 @@ def sha256(path: pathlib.Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def load_checkpoint(path: pathlib.Path) -> MarkersToPose:
+def load_checkpoint(path: pathlib.Path) -> torch.nn.Module:
+    """Any democap checkpoint's network (the staged one or the baseline), in eval mode."""
     if not path.is_file():
         raise DataError(f"{path}: no such checkpoint")
     state = torch.load(str(path), map_location="cpu", weights_only=False)
     if "config" not in state or "model" not in state:
         raise DataError(f"{path}: not a democap checkpoint (no config/model)")
-    net = MarkersToPose(NetConfig(**state["config"]))
+    try:
+        net = build(NetConfig.from_dict(state["config"]))
+    except (TypeError, ValueError) as e:
+        raise DataError(f"{path}: unknown network {state['config']}: {e}") from None
     net.load_state_dict(state["model"])
-    return net
+    return net.eval()
 
 
 def main(argv=None):
@@ -110,6 +114,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     try:
         net = load_checkpoint(args.checkpoint)
+        if not isinstance(net, MarkersToPose):
+            raise DataError(f"{args.checkpoint}: the {net.cfg.arch} baseline is for the ablation table, "
+                            "not exported for the box")
         ds = Dataset(args.calibration)
         if ds.split != "train":
             raise DataError(f"{args.calibration}: calibration must use the train split, not {ds.split}")

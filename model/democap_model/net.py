@@ -42,9 +42,15 @@ class NetConfig:
     markers: bool = True     # False: pose-only (joint stages straight from F)
     views: int = 2           # 1: front view only
     stem_width: int = 16
+    arch: str = "staged"     # "staged": the DeMoCap network; "oml": the direct-regression baseline
 
     def to_dict(self):
         return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "NetConfig":
+        """A checkpoint's config; those written before `arch` existed are the staged network."""
+        return NetConfig(**d)
 
 
 def conv(cin, cout, k=3, stride=1, dilation=1, relu=True):
@@ -157,6 +163,47 @@ class MarkersToPose(nn.Module):
         return {"keypoints": torch.stack([x, y, z], dim=-1), "confidence": conf, "logp": logp}
 
 
+class DirectRegression(nn.Module):
+    """The OML-style baseline (Han et al. 2018, DeMoCap's Table 3 comparison): a plain CNN per
+    view (weights shared), its two feature maps flattened side by side and two fully connected
+    layers regressing the 72 x 3 normalized coordinates directly: no heatmaps, no CoM3D, no
+    view fusion by geometry. Trained with the same wing loss on the same samples."""
+
+    def __init__(self, cfg: NetConfig):
+        super().__init__()
+        if not cfg.markers:
+            raise ValueError("the direct-regression baseline predicts markers and joints")
+        self.cfg = cfg
+        a = max(8, round(cfg.width * 4 / 3))
+        self.trunk = nn.Sequential(
+            *conv(1, cfg.stem_width, stride=2),          # 80 x 80
+            *conv(cfg.stem_width, a, stride=2),          # 40 x 40
+            *conv(a, a),
+            *conv(a, 2 * a, stride=2),                   # 20 x 20
+            *conv(2 * a, 2 * a),
+            *conv(2 * a, 2 * a, dilation=2),
+            *conv(2 * a, 4 * a, stride=2),               # 10 x 10
+            *conv(4 * a, a, k=1),
+        )
+        self.features = a * 10 * 10
+        self.head = nn.Sequential(nn.Linear(self.features * cfg.views, 512), nn.ReLU(),
+                                  nn.Linear(512, KEYPOINTS * 3))
+
+    def forward(self, views):
+        b, v = views.shape[0], self.cfg.views
+        f = self.trunk(views[:, :v].reshape(b * v, 1, VIEW_SIZE, VIEW_SIZE)).reshape(b, -1)
+        keypoints = self.head(f).reshape(b, KEYPOINTS, 3) + 0.5
+        return {"keypoints": keypoints, "confidence": None, "logp": None}
+
+
+def build(cfg: NetConfig) -> nn.Module:
+    if cfg.arch == "staged":
+        return MarkersToPose(cfg)
+    if cfg.arch == "oml":
+        return DirectRegression(cfg)
+    raise ValueError(f"unknown network {cfg.arch!r} (staged or oml)")
+
+
 class Exported(nn.Module):
     """Deployment form: [2, 1, 160, 160] -> keypoints [K, 3], confidence [K]; one batch-1 body call per view."""
 
@@ -179,23 +226,28 @@ class Exported(nn.Module):
 
 
 def count_macs(cfg: NetConfig) -> tuple[int, int]:
-    """(parameters, multiply-accumulates per view) of the convolutions."""
-    net = Body(cfg)
+    """(parameters, multiply-accumulates per view) of the convolutions and linear layers; a
+    layer that sees both views at once (the baseline's head) counts half to each view."""
+    net = build(cfg)
     macs = 0
-    size = {id(m): None for m in net.modules()}
     hooks = []
 
-    def hook(m, _inp, out):
+    def conv_hook(m, _inp, out):
         nonlocal macs
         kh, kw = m.kernel_size
-        macs += out.shape[2] * out.shape[3] * m.out_channels * (m.in_channels // m.groups) * kh * kw
+        macs += out.shape[0] * out.shape[2] * out.shape[3] * m.out_channels * (m.in_channels // m.groups) * kh * kw
+
+    def linear_hook(m, _inp, out):
+        nonlocal macs
+        macs += out.shape[0] * m.in_features * m.out_features
     for m in net.modules():
         if isinstance(m, nn.Conv2d):
-            hooks.append(m.register_forward_hook(hook))
+            hooks.append(m.register_forward_hook(conv_hook))
+        elif isinstance(m, nn.Linear):
+            hooks.append(m.register_forward_hook(linear_hook))
     with torch.no_grad():
-        net(torch.zeros(1, 1, VIEW_SIZE, VIEW_SIZE))
+        net(torch.zeros(1, 2, VIEW_SIZE, VIEW_SIZE))
     for h in hooks:
         h.remove()
-    del size
     params = sum(p.numel() for p in net.parameters())
-    return params, macs
+    return params, macs // cfg.views

@@ -4,8 +4,12 @@
         --dataset target/datasets/test --out target/predictions/int8-test [--cameras 3]
     democap-eval score --dataset target/datasets/test --predictions target/predictions/int8-test
 
-Writes `pred_markers_mm.npy` [n, 53, 3] and `pred_joints_mm.npy` [n, 19, 3] (float32, NaN
-where the model has no such output, e.g. markers for a pose-only model). `--cameras 3` or `2`
+A `--model` ending in `.pt` is a training checkpoint, run in float by torch in batches (the
+ablations and the direct-regression baseline, which are not exported); anything else is an
+ONNX model run by onnxruntime one sample at a time, as the box runs it.
+
+Writes `pred_markers_mm.npy` [n, 53, 3] and `pred_joints_mm.npy` [n, 19, 3] (float32; a
+pose-only model writes no marker file). `--cameras 3` or `2`
 removes the observations of one or two cameras per sample (seeded, the same for every model)
 before T_N, as the 3- and 2-camera evaluations.
 
@@ -36,43 +40,100 @@ def session(path: pathlib.Path, threads: int = 1):
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
+class OnnxRunner:
+    """An exported model, one sample at a time ([2, 1, 160, 160] in, [K, 3] and [K] out)."""
+
+    def __init__(self, path: pathlib.Path):
+        self.s = session(path)
+        self.keypoints = self.s.get_outputs()[1].shape[0]
+
+    def run(self, views: np.ndarray):
+        kps, cfs = [], []
+        for v in views:
+            kp, cf = self.s.run(None, {"views": v.reshape(2, 1, 160, 160)})
+            kps.append(kp)
+            cfs.append(cf)
+        return np.stack(kps), np.stack(cfs)
+
+
+class TorchRunner:
+    """A training checkpoint, in float, a batch at a time."""
+
+    def __init__(self, path: pathlib.Path):
+        import torch
+        from .export import load_checkpoint
+        self.torch = torch
+        self.net = load_checkpoint(path)
+        cfg = self.net.cfg
+        self.keypoints = MARKERS + JOINTS if cfg.markers else JOINTS
+
+    def run(self, views: np.ndarray):
+        with self.torch.no_grad():
+            out = self.net(self.torch.from_numpy(views))
+        kp = out["keypoints"].numpy()
+        cf = out["confidence"]
+        return kp, (np.full(kp.shape[:2], np.nan, np.float32) if cf is None else cf.numpy())
+
+
+def runner(path: pathlib.Path):
+    if path.suffix == ".pt":
+        if not path.is_file():
+            raise DataError(f"{path}: no such checkpoint")
+        return TorchRunner(path)
+    return OnnxRunner(path)
+
+
 def run_split(models: list[pathlib.Path], ds: Dataset, cameras: int = 4, batch: int = 64,
-              limit: int | None = None):
-    """Predictions of every model on the same rendered inputs: [(markers, joints, confidence)]."""
-    sessions = [session(m) for m in models]
-    n = len(ds) if limit is None else min(limit, len(ds))
-    drops = camera_drops(n, cameras)
+              limit: int | None = None, every: int = 1):
+    """Predictions of every model on the same rendered inputs: [(markers, joints, confidence)].
+
+    `every` > 1 predicts samples 0, every, 2 every, ... only (score with `democap-eval score
+    --every`); each keeps the camera drops it has in a whole-split run."""
+    if every < 1:
+        raise DataError(f"--every {every}: the stride must be at least 1")
+    runners = [runner(m) for m in models]
+    chosen = np.arange(0, len(ds), every)
+    if limit is not None:
+        chosen = chosen[:limit]
+    n = len(chosen)
+    all_drops = camera_drops(len(ds), cameras)
+    drops = None if all_drops is None else [all_drops[i] for i in chosen]
     results = []
-    for m, s in zip(models, sessions):
-        k = s.get_outputs()[1].shape[0]
+    for m, r in zip(models, runners):
+        k = r.keypoints
         if k not in (MARKERS + JOINTS, JOINTS):
             raise DataError(f"{m}: {k} keypoints, expected {MARKERS + JOINTS} or {JOINTS}")
         results.append((np.full((n, MARKERS, 3), np.nan, dtype=np.float32),
                         np.full((n, JOINTS, 3), np.nan, dtype=np.float32),
                         np.zeros((n, k), dtype=np.float32)))
     for start in range(0, n, batch):
-        idx = np.arange(start, min(n, start + batch))
+        idx = chosen[start:start + batch]
         views, _, scale, offset, _ = ds.render_samples(
             idx, drop_cameras=None if drops is None else drops[start:start + len(idx)])
         views = views.numpy()
-        scale, offset = scale.numpy(), offset.numpy()
-        for j in range(len(idx)):
-            v = views[j].reshape(2, 1, 160, 160)
-            for s, (markers, joints, confidence) in zip(sessions, results):
-                kp, cf = s.run(None, {"views": v})
-                mm = (kp - offset[j]) / scale[j]
-                if len(cf) == MARKERS + JOINTS:
-                    markers[start + j] = mm[:MARKERS]
-                    joints[start + j] = mm[MARKERS:]
-                else:
-                    joints[start + j] = mm
-                confidence[start + j] = cf
+        scale, offset = scale.numpy()[:, None], offset.numpy()[:, None]
+        rows = slice(start, start + len(idx))
+        for r, (markers, joints, confidence) in zip(runners, results):
+            kp, cf = r.run(views)
+            mm = (kp - offset) / scale
+            if r.keypoints == MARKERS + JOINTS:
+                markers[rows] = mm[:, :MARKERS]
+                joints[rows] = mm[:, MARKERS:]
+            else:
+                joints[rows] = mm
+            confidence[rows] = cf
     return results
 
 
 def write_predictions(out: pathlib.Path, markers, joints, meta: dict):
+    """A model with no marker output (pose-only) writes no marker file: democap-eval then
+    reports its marker metrics as absent, not as every marker missed."""
     out.mkdir(parents=True, exist_ok=True)
-    np.save(out / "pred_markers_mm.npy", markers)
+    markers_path = out / "pred_markers_mm.npy"
+    if np.isnan(markers).all():
+        markers_path.unlink(missing_ok=True)
+    else:
+        np.save(markers_path, markers)
     np.save(out / "pred_joints_mm.npy", joints)
     (out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
 
@@ -115,6 +176,8 @@ def main(argv=None):
                    help="one per --model, in order")
     p.add_argument("--cameras", type=int, default=4)
     p.add_argument("--limit", type=int)
+    p.add_argument("--every", type=int, default=1,
+                   help="predict every Nth sample only (democap-eval score --every N)")
     f = sub.add_parser("fixtures", help="stored inputs and onnxruntime outputs for the Rust check")
     f.add_argument("--models", type=pathlib.Path, nargs="+", required=True)
     f.add_argument("--dataset", type=pathlib.Path, required=True)
@@ -127,10 +190,11 @@ def main(argv=None):
             if len(args.out) != len(args.model):
                 raise DataError(f"{len(args.model)} --model but {len(args.out)} --out")
             t = time.time()
-            results = run_split(args.model, ds, args.cameras, limit=args.limit)
+            results = run_split(args.model, ds, args.cameras, limit=args.limit, every=args.every)
             for m, out, (markers, joints, _) in zip(args.model, args.out, results):
                 write_predictions(out, markers, joints, {"model": str(m), "dataset": str(args.dataset),
-                                                         "cameras": args.cameras, "seconds": time.time() - t})
+                                                         "cameras": args.cameras, "every": args.every,
+                                                         "seconds": time.time() - t})
                 print(f"{out}: {len(markers)} samples in {time.time() - t:.0f} s")
         else:
             fixtures(args.models, ds, args.out, args.count)

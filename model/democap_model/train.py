@@ -24,7 +24,7 @@ import torch
 
 from .data import Augment, DataError, Dataset
 from .losses import js_loss, wing_loss
-from .net import JOINTS, MARKERS, MarkersToPose, NetConfig, count_macs
+from .net import JOINTS, MARKERS, NetConfig, build, count_macs
 
 
 def keypoint_slice(cfg: NetConfig):
@@ -78,6 +78,8 @@ def main(argv=None):
     ap.add_argument("--pose-only", action="store_true", help="ablation: no marker super-stage")
     ap.add_argument("--views", type=int, default=2, choices=(1, 2))
     ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--arch", default="staged", choices=("staged", "oml"),
+                    help="staged: the DeMoCap network; oml: the direct-regression baseline (wing loss only)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: all cores)")
     ap.add_argument("--device", default="auto", help="auto, cpu or cuda")
@@ -108,9 +110,13 @@ def main(argv=None):
         print(f"train: {args.val} is the {val.split!r} split; choose on val (never test)", file=sys.stderr)
         return 65
 
-    cfg = NetConfig(width=args.width, stages=args.stages, markers=not args.pose_only, views=args.views)
+    if args.arch == "oml" and args.pose_only:
+        print("train: the direct-regression baseline has no pose-only form", file=sys.stderr)
+        return 64
+    cfg = NetConfig(width=args.width, stages=args.stages, markers=not args.pose_only, views=args.views,
+                    arch=args.arch)
     torch.manual_seed(args.seed)
-    net = MarkersToPose(cfg).to(device)
+    net = build(cfg).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.steps,
                                                 pct_start=0.05, div_factor=10, final_div_factor=50)
@@ -125,7 +131,7 @@ def main(argv=None):
     wall_before = 0.0
     if latest.is_file():
         state = torch.load(str(latest), map_location=device, weights_only=False)
-        if state["config"] != cfg.to_dict() or state["args"]["steps"] != args.steps:
+        if NetConfig.from_dict(state["config"]) != cfg or state["args"]["steps"] != args.steps:
             print(f"train: {latest} was written with another network or schedule "
                   f"({state['config']}, {state['args']['steps']} steps); use another --out", file=sys.stderr)
             return 65
@@ -141,7 +147,7 @@ def main(argv=None):
             print(f"train: --init {args.init}: no such checkpoint", file=sys.stderr)
             return 66
         state = torch.load(str(args.init), map_location=device, weights_only=False)
-        if state.get("config") != cfg.to_dict():
+        if "config" not in state or NetConfig.from_dict(state["config"]) != cfg:
             print(f"train: --init {args.init} holds another network ({state.get('config')}, "
                   f"this run: {cfg.to_dict()})", file=sys.stderr)
             return 65
@@ -183,7 +189,8 @@ def main(argv=None):
         present = torch.isfinite(truth).all(-1)
         outp = net(views.to(device))
         lw = wing_loss(outp["keypoints"], torch.nan_to_num(truth), present)
-        lj = js_loss(outp["logp"], truth, present)
+        lj = (js_loss(outp["logp"], truth, present) if outp["logp"] is not None
+              else torch.zeros((), device=device))
         loss = args.wing_weight * lw + args.js_weight * lj
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -193,8 +200,8 @@ def main(argv=None):
         step += 1
         bar.update(1)
         acc["loss"] += float(loss.detach())
-        acc["wing"] += float(lw)
-        acc["js"] += float(lj)
+        acc["wing"] += float(lw.detach())
+        acc["js"] += float(lj.detach())
         acc["n"] += 1
         if step % 50 == 0:
             n = acc.pop("n")

@@ -9,11 +9,23 @@ fn main() -> TractResult<()> {
     let path = std::env::args()
         .nth(1)
         .ok_or_else(|| anyhow::anyhow!("usage: profile MODEL.onnx"))?;
+    // The kernels the firmware runs: PoseModel::load keeps tract's AMX kernel off.
+    democap_model::keep_off_amx_int8();
     let plan = tract_onnx::onnx()
         .model_for_path(&path)?
         .with_input_fact(0, f32::fact([2, 1, 160, 160]).into())?
         .into_optimized()?
         .into_runnable()?;
+    // The matrix-product kernels tract chose (from each OptMatMul's `mmm: [...]`).
+    let mut kernels: BTreeMap<String, usize> = BTreeMap::new();
+    for node in plan.model().nodes() {
+        let info = format!("{:?}", node.op());
+        if let Some(rest) = info.split("mmm: [").nth(1)
+            && let Some(names) = rest.split(']').next()
+        {
+            *kernels.entry(names.to_string()).or_default() += 1;
+        }
+    }
     let mut state = plan.spawn()?;
     let input = Tensor::zero::<f32>(&[2, 1, 160, 160])?;
     let mut totals: BTreeMap<String, (f64, usize)> = BTreeMap::new();
@@ -40,7 +52,7 @@ fn main() -> TractResult<()> {
     let mut rows: Vec<_> = totals.into_iter().collect();
     rows.sort_by(|a, b| b.1.0.total_cmp(&a.1.0));
     let total: f64 = rows.iter().map(|r| r.1.0).sum::<f64>() / runs as f64;
-    println!("{path}: {total:.2} ms per run");
+    println!("{path}: {total:.2} ms per run; matmul kernels: {kernels:?}");
     for (name, (ms, n)) in rows.iter().take(12) {
         println!(
             "{:>8.3} ms  {:>4} nodes  {name}",

@@ -101,6 +101,8 @@ pub struct KernelReport {
     pub float_matmuls: usize,
     /// Convolution nodes left as such after optimization (tract lowers them to matmuls).
     pub unlowered_convolutions: usize,
+    /// Matrix-product nodes on an Intel AMX kernel (kept at 0: see [`keep_off_amx_int8`]).
+    pub amx_matmuls: usize,
     /// Every node, for diagnostics.
     pub nodes: usize,
 }
@@ -169,12 +171,35 @@ impl RecycledInput {
     }
 }
 
+/// Takes tract's Intel AMX int8 kernel out of its pool, once, before the first model is
+/// optimized. On a host with AMX (Sapphire Rapids and later, such as this project's development
+/// machine) tract-linalg 0.23.10's `avx512amx_mmm_i32_16x16` segfaults on a load of its B tile
+/// depending on the memory layout (every run under gdb, which fixes the layout; a test binary
+/// one edit apart from a passing one): a read past the end of a packed operand fits that. The box (aarch64) has no AMX; on x86-64 the int8
+/// model runs on the AVX-512/AVX2 integer kernels instead. A `TRACT_CPU_ISA` set in the
+/// environment is kept, with `-amx-int8` added.
+pub fn keep_off_amx_int8() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            use tract_onnx::tract_core::tract_linalg::knobs::TRACT_CPU_ISA;
+            let spec = match TRACT_CPU_ISA.get() {
+                Some(s) if !s.trim().is_empty() => format!("{s},-amx-int8"),
+                _ => "-amx-int8".to_string(),
+            };
+            TRACT_CPU_ISA.set(Some(spec));
+        });
+    }
+}
+
 /// Reads an ONNX model, checks its SHA-256 when one is expected, and parses it: the model
 /// and the file's SHA-256.
 pub(crate) fn read_model(
     path: &Path,
     expected_sha256: Option<&str>,
 ) -> Result<(InferenceModel, String), ModelError> {
+    keep_off_amx_int8();
     let bytes = std::fs::read(path).map_err(|source| ModelError::Read {
         path: path.to_owned(),
         source,
@@ -415,6 +440,9 @@ impl PoseModel {
             if name == "OptMatMul" || name.contains("MatMul") && !name.contains("Pack") {
                 // The kernel names its accumulator: `..._mmm_i32_16x16` vs `..._mmm_f32_...`.
                 let info = format!("{:?}", node.op());
+                if info.contains("amx") {
+                    r.amx_matmuls += 1;
+                }
                 if info.contains("mmm_i32_") {
                     r.integer_matmuls += 1;
                 } else {

@@ -236,6 +236,73 @@ class Training(unittest.TestCase):
             self.assertEqual(train.main(["--train", str(tr), "--val", str(te), "--out", str(pathlib.Path(t) / "r"),
                                          "--steps", "1", "--threads", "1"]), 65)
 
+    def test_the_baseline_trains_predicts_a_subset_and_is_not_exported(self):
+        from democap_model import export, predict, train
+        from democap_model.net import DirectRegression, count_macs
+        with tempfile.TemporaryDirectory() as t:
+            tr = write_split(t, split="train")
+            va = write_split(t, split="val", seed=1, n=10)
+            out = pathlib.Path(t) / "oml"
+            common = ["--train", str(tr), "--val", str(va), "--out", str(out), "--width", "8",
+                      "--steps", "3", "--batch", "2", "--val-every", "3", "--val-samples", "4",
+                      "--threads", "1", "--arch", "oml"]
+            self.assertEqual(train.main(common), 0)
+            state = torch.load(out / "latest.pt", weights_only=False)
+            self.assertEqual(state["config"]["arch"], "oml")
+            self.assertEqual(state["step"], 3)
+            net = export.load_checkpoint(out / "best.pt")
+            self.assertIsInstance(net, DirectRegression)
+            # A checkpoint runs in torch; every 3rd sample of 10: samples 0, 3, 6, 9.
+            ds = Dataset(va)
+            pred_dir = pathlib.Path(t) / "pred"
+            self.assertEqual(predict.main(["split", "--dataset", str(va), "--every", "3",
+                                           "--model", str(out / "best.pt"), "--out", str(pred_dir)]), 0)
+            joints = np.load(pred_dir / "pred_joints_mm.npy")
+            markers = np.load(pred_dir / "pred_markers_mm.npy")
+            self.assertEqual(joints.shape, (4, 19, 3))
+            self.assertEqual(markers.shape, (4, 53, 3))
+            self.assertTrue(np.isfinite(joints).all())
+            # The rows are those samples: the same as predicting them one by one.
+            views, _, scale, offset, _ = ds.render_samples(np.array([6]))
+            with torch.no_grad():
+                kp = net(views)["keypoints"][0].numpy()
+            mm = (kp - offset.numpy()[0]) / scale.numpy()[0]
+            np.testing.assert_allclose(joints[2], mm[53:], atol=1e-3)
+            self.assertEqual(predict.main(["split", "--dataset", str(va), "--every", "0",
+                                           "--model", str(out / "best.pt"), "--out", str(pred_dir)]), 65)
+            # The baseline is for the table only: export refuses it by name.
+            self.assertEqual(export.main(["--checkpoint", str(out / "best.pt"), "--out", str(t),
+                                          "--calibration", str(tr)]), 65)
+            # It cannot be pose-only; it resumes only as itself.
+            self.assertEqual(train.main(common + ["--pose-only"]), 64)
+            self.assertEqual(train.main(common[:-2]), 65)
+        # The staged network's count is the model card's; the baseline's head counts half per view.
+        self.assertEqual(count_macs(NetConfig(width=24)), (65392, 104524800))
+        params, macs = count_macs(NetConfig(width=24, arch="oml"))
+        self.assertGreater(params, 3_000_000)
+        self.assertLess(macs, 300_000_000)
+
+    def test_a_pose_only_prediction_has_no_marker_file(self):
+        from democap_model.predict import write_predictions
+        with tempfile.TemporaryDirectory() as t:
+            out = pathlib.Path(t) / "p"
+            joints = np.zeros((2, 19, 3), np.float32)
+            write_predictions(out, np.zeros((2, 53, 3), np.float32), joints, {})
+            self.assertTrue((out / "pred_markers_mm.npy").is_file())
+            # Written again by a pose-only model: the old marker file goes too.
+            write_predictions(out, np.full((2, 53, 3), np.nan, np.float32), joints, {})
+            self.assertFalse((out / "pred_markers_mm.npy").exists())
+            self.assertTrue((out / "pred_joints_mm.npy").is_file())
+
+    def test_checkpoints_from_before_the_arch_field_are_the_staged_network(self):
+        old = {"width": 24, "stages": 2, "markers": True, "views": 2, "stem_width": 16}
+        self.assertEqual(NetConfig.from_dict(old), NetConfig(width=24))
+        state = torch.load(ROOT / "model" / "runs" / "main" / "best.pt", weights_only=False)
+        self.assertNotIn("arch", state["config"])
+        from democap_model import export
+        self.assertIsInstance(export.load_checkpoint(ROOT / "model" / "runs" / "main" / "best.pt"),
+                              MarkersToPose)
+
     def test_the_exported_graph_equals_the_training_graph(self):
         torch.manual_seed(0)
         net = MarkersToPose(NetConfig(width=8)).eval()

@@ -259,6 +259,28 @@ impl DatasetTruth {
         self.markers.len()
     }
 
+    /// Every `stride`-th sample (0, stride, 2 stride, ...): a fixed subset for runs too costly to
+    /// score on the whole split (the ablations). The split is named `val/4` for stride 4.
+    pub fn every(self, stride: usize) -> Result<Self, String> {
+        if stride == 0 {
+            return Err("--every 0: the stride must be at least 1".into());
+        }
+        if stride == 1 {
+            return Ok(self);
+        }
+        fn pick<T>(v: Vec<T>, stride: usize) -> Vec<T> {
+            v.into_iter().step_by(stride).collect()
+        }
+        Ok(Self {
+            split: format!("{}/{stride}", self.split),
+            markers: pick(self.markers, stride),
+            joints: pick(self.joints, stride),
+            orientations: pick(self.orientations, stride),
+            action: pick(self.action, stride),
+            clouds: pick(self.clouds, stride),
+        })
+    }
+
     pub fn is_empty(&self) -> bool {
         self.markers.is_empty()
     }
@@ -390,7 +412,8 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
             && len != n
         {
             return Err(format!(
-                "predicted {what} cover {len} samples, the {} split has {n}",
+                "predicted {what} cover {len} samples, the {} split has {n} \
+                 (predictions of every Nth sample are scored with --every N)",
                 truth.split
             ));
         }
@@ -682,5 +705,34 @@ mod tests {
                 .unwrap_err()
                 .contains("1 samples")
         );
+    }
+
+    #[test]
+    fn every_nth_sample_keeps_the_rows_together() {
+        let mut truth = truth_of([Vec3::ZERO; JOINT_COUNT], [Vec3::ZERO; MARKER_COUNT]);
+        // Five samples, each tagged by its index in its first joint and its action.
+        let base = truth.clone();
+        truth.joints = (0..5)
+            .map(|i| {
+                let mut j = base.joints[0];
+                j[0] = Vec3::splat(i as f32);
+                j
+            })
+            .collect();
+        truth.markers = vec![base.markers[0]; 5];
+        truth.orientations = vec![base.orientations[0]; 5];
+        truth.action = (0..5).map(|i| format!("a{i}")).collect();
+        truth.clouds = vec![Vec::new(); 5];
+        let sub = truth.clone().every(2).unwrap();
+        assert_eq!(sub.len(), 3);
+        assert_eq!(sub.split, "unit/2");
+        assert_eq!(
+            sub.joints.iter().map(|j| j[0].x).collect::<Vec<_>>(),
+            vec![0.0, 2.0, 4.0]
+        );
+        assert_eq!(sub.action, vec!["a0", "a2", "a4"]);
+        assert_eq!(sub.orientations.len(), 3);
+        assert_eq!(truth.clone().every(1).unwrap().len(), 5);
+        assert!(truth.every(0).unwrap_err().contains("at least 1"));
     }
 }

@@ -36,6 +36,9 @@ enum Command {
         /// Write the report as markdown here (it is printed either way).
         #[arg(long)]
         markdown: Option<PathBuf>,
+        /// Score every Nth sample of the split only (predictions made with `predict --every N`).
+        #[arg(long, default_value_t = 1)]
+        every: usize,
     },
     /// Put result files (JSON reports) side by side.
     Compare { reports: Vec<PathBuf> },
@@ -71,8 +74,12 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
             name,
             json,
             markdown,
+            every,
         } => {
-            let truth = DatasetTruth::load(&dataset).map_err(|e| (66, e))?;
+            let truth = DatasetTruth::load(&dataset)
+                .map_err(|e| (66, e))?
+                .every(every)
+                .map_err(|e| (64, e))?;
             let pred = Predictions::load(&predictions).map_err(|e| (66, e))?;
             let report = evaluate(&name, &truth, &pred).map_err(|e| (65, e))?;
             let md = report_markdown(&report);
