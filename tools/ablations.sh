@@ -47,7 +47,7 @@ train_one() {
     # shellcheck disable=SC2086
     (cd model && OMP_NUM_THREADS=1 nice -n 5 ../.venv/bin/python -m democap_model.train \
         --train "../$DS/train" --val "../$DS/val" --out "runs/ablation/$name" --width 24 \
-        --steps "$STEPS" --lr 1e-3 --val-every $((STEPS / 2)) --val-samples 512 --threads 1 \
+        --steps "$STEPS" --lr 1e-3 --val-every $((STEPS > 1 ? STEPS / 2 : 1)) --val-samples 512 --threads 1 \
         $flags 2>>"runs/ablation/$name.stderr")
 }
 export -f train_one
