@@ -77,9 +77,7 @@ class TorchRunner:
 
 def runner(path: pathlib.Path):
     if path.suffix == ".pt":
-        if not path.is_file():
-            raise DataError(f"{path}: no such checkpoint")
-        return TorchRunner(path)
+        return TorchRunner(path)   # load_checkpoint names a missing file
     return OnnxRunner(path)
 
 

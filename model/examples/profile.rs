@@ -19,10 +19,7 @@ fn main() -> TractResult<()> {
     // The matrix-product kernels tract chose (from each OptMatMul's `mmm: [...]`).
     let mut kernels: BTreeMap<String, usize> = BTreeMap::new();
     for node in plan.model().nodes() {
-        let info = format!("{:?}", node.op());
-        if let Some(rest) = info.split("mmm: [").nth(1)
-            && let Some(names) = rest.split(']').next()
-        {
+        if let Some(names) = democap_model::mmm_kernels(&format!("{:?}", node.op())) {
             *kernels.entry(names.to_string()).or_default() += 1;
         }
     }

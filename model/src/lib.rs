@@ -172,12 +172,13 @@ impl RecycledInput {
 }
 
 /// Takes tract's Intel AMX int8 kernel out of its pool, once, before the first model is
-/// optimized. On a host with AMX (Sapphire Rapids and later, such as this project's development
-/// machine) tract-linalg 0.23.10's `avx512amx_mmm_i32_16x16` segfaults on a load of its B tile
-/// depending on the memory layout (every run under gdb, which fixes the layout; a test binary
-/// one edit apart from a passing one): a read past the end of a packed operand fits that. The box (aarch64) has no AMX; on x86-64 the int8
-/// model runs on the AVX-512/AVX2 integer kernels instead. A `TRACT_CPU_ISA` set in the
-/// environment is kept, with `-amx-int8` added.
+/// optimized. On a host with AMX (Sapphire Rapids and later, such as this project's
+/// development machine) tract-linalg 0.23.10's `avx512amx_mmm_i32_16x16` segfaults on a load
+/// of its B tile depending on the memory layout (every run under gdb, which fixes the layout;
+/// a test binary one edit apart from a passing one): a read past the end of a packed operand
+/// fits that. The box (aarch64) has no AMX; on x86-64 the int8 model then runs on tract's
+/// AVX-512 VNNI integer kernel. A `TRACT_CPU_ISA` set in the environment is kept, with
+/// `-amx-int8` added.
 pub fn keep_off_amx_int8() {
     #[cfg(target_arch = "x86_64")]
     {
@@ -191,6 +192,12 @@ pub fn keep_off_amx_int8() {
             TRACT_CPU_ISA.set(Some(spec));
         });
     }
+}
+
+/// The matrix-product kernels an optimized node runs, from its op's debug form
+/// (`OptMatMul { .., mmm: [avx512vnni_mmm_i32_16x16], .. }`): `None` for other nodes.
+pub fn mmm_kernels(op_debug: &str) -> Option<&str> {
+    op_debug.split("mmm: [").nth(1)?.split(']').next()
 }
 
 /// Reads an ONNX model, checks its SHA-256 when one is expected, and parses it: the model
@@ -440,7 +447,7 @@ impl PoseModel {
             if name == "OptMatMul" || name.contains("MatMul") && !name.contains("Pack") {
                 // The kernel names its accumulator: `..._mmm_i32_16x16` vs `..._mmm_f32_...`.
                 let info = format!("{:?}", node.op());
-                if info.contains("amx") {
+                if mmm_kernels(&info).is_some_and(|k| k.contains("amx")) {
                     r.amx_matmuls += 1;
                 }
                 if info.contains("mmm_i32_") {
