@@ -3,6 +3,21 @@
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
 
 use std::process::Command;
+use std::sync::{PoisonError, RwLock, RwLockReadGuard, RwLockWriteGuard};
+
+/// The tests here spawn the binary and share this machine's two cores. The simulated selftest
+/// judges its cameras' frames against the trigger pulses, which a process competing for the
+/// cores makes them miss (seen in a clean-clone run: 47 of 61 frames on their pulse), so it
+/// runs alone (`alone`) and the others beside each other (`shared`).
+static CORES: RwLock<()> = RwLock::new(());
+
+fn shared() -> RwLockReadGuard<'static, ()> {
+    CORES.read().unwrap_or_else(PoisonError::into_inner)
+}
+
+fn alone() -> RwLockWriteGuard<'static, ()> {
+    CORES.write().unwrap_or_else(PoisonError::into_inner)
+}
 
 fn democap() -> Command {
     Command::new(env!("CARGO_BIN_EXE_democap"))
@@ -10,6 +25,7 @@ fn democap() -> Command {
 
 #[test]
 fn run_on_the_simulated_rig_prints_status_and_exits_0() {
+    let _cores = shared();
     let out = democap()
         .args([
             "run",
@@ -51,6 +67,7 @@ fn run_on_the_simulated_rig_prints_status_and_exits_0() {
 
 #[test]
 fn a_bad_rig_file_exits_78_naming_the_key() {
+    let _cores = shared();
     let dir = std::env::temp_dir().join(format!("democap-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("rig.toml");
@@ -78,6 +95,7 @@ fn a_bad_rig_file_exits_78_naming_the_key() {
 
 #[test]
 fn calibrate_then_run_with_the_calibration_and_refuse_other_cameras() {
+    let _cores = shared();
     let dir = std::env::temp_dir().join(format!("democap-calib-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let cal = dir.join("calibration.toml");
@@ -142,6 +160,7 @@ fn calibrate_then_run_with_the_calibration_and_refuse_other_cameras() {
 
 #[test]
 fn devices_with_none_present_says_so_and_exits_0() {
+    let _cores = shared();
     let empty = std::env::temp_dir().join(format!("democap-nosys-{}", std::process::id()));
     let out = democap()
         .arg("devices")
@@ -164,6 +183,7 @@ fn devices_with_none_present_says_so_and_exits_0() {
 
 #[test]
 fn devices_names_what_it_cannot_read_of_a_camera_and_goes_on() {
+    let _cores = shared();
     // A D415 in a fake sysfs whose video node does not exist (uvcvideo gone mid-listing).
     let sys = std::env::temp_dir().join(format!("democap-sys-dev-{}", std::process::id()));
     let d = sys.join("bus/usb/devices/2-1");
@@ -199,6 +219,7 @@ fn devices_names_what_it_cannot_read_of_a_camera_and_goes_on() {
 
 #[test]
 fn selftest_without_cameras_says_so_and_exits_69_and_passes_on_the_simulated_rig() {
+    let _cores = alone();
     let empty = std::env::temp_dir().join(format!("democap-nosys-st-{}", std::process::id()));
     let out = democap()
         .arg("selftest")
@@ -252,6 +273,7 @@ const QUIET: &str = "[output]\nudp = \"off\"\nhttp = \"off\"\ndiscovery = \"off\
 
 #[test]
 fn a_config_file_with_an_unknown_key_or_a_bad_model_is_refused_by_name() {
+    let _cores = shared();
     let dir = std::env::temp_dir().join(format!("democap-cfg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let cfg = dir.join("democap.toml");
@@ -298,6 +320,7 @@ fn a_config_file_with_an_unknown_key_or_a_bad_model_is_refused_by_name() {
 
 #[test]
 fn under_systemd_it_says_ready_feeds_the_watchdog_and_says_stopping() {
+    let _cores = shared();
     use std::os::unix::net::UnixDatagram;
     let dir = std::env::temp_dir().join(format!("democap-sd-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
