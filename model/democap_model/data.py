@@ -22,6 +22,37 @@ MARKERS = 53
 JOINTS = 19
 CAMERAS = 4
 
+# The firmware's body model (firmware/core/src/body.rs), in its order; tests_py checks the copy.
+MARKER_LABELS = (
+    "ARIEL", "C7", "CLAV", "LANK", "LBHD", "LBSH", "LBWT", "LELB", "LFHD", "LFRM", "LFSH", "LFWT",
+    "LHEL", "LIEL", "LIHAND", "LIWR", "LKNE", "LKNI", "LMT1", "LMT5", "LOHAND", "LOWR", "LSHN",
+    "LTHI", "LTOE", "LUPA", "RANK", "RBHD", "RBSH", "RBWT", "RELB", "RFHD", "RFRM", "RFSH", "RFWT",
+    "RHEL", "RIEL", "RIHAND", "RIWR", "RKNE", "RKNI", "RMT1", "RMT5", "ROHAND", "ROWR", "RSHN",
+    "RTHI", "RTOE", "RUPA", "STRN", "T10", "LMWT", "RMWT",
+)
+JOINT_NAMES = (
+    "Hips", "Spine1", "Spine2", "Neck", "Head", "RightArm", "RightForeArm", "RightHand",
+    "LeftArm", "LeftForeArm", "LeftHand", "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase",
+    "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase",
+)
+
+
+def _mirror_label(name: str) -> str:
+    for a, b in (("Right", "Left"), ("Left", "Right")):
+        if name.startswith(a):
+            return b + name[len(a):]
+    if name in MARKER_LABELS and name[0] in "LR":
+        return ("R" if name[0] == "L" else "L") + name[1:]
+    return name
+
+
+def mirror_permutation() -> np.ndarray:
+    """Row i of a mirrored body's truth is row perm[i] of the original (left and right swapped;
+    the midline markers ARIEL, C7, CLAV, STRN, T10 and the spine joints stay)."""
+    names = MARKER_LABELS + JOINT_NAMES
+    index = {n: i for i, n in enumerate(names)}
+    return np.array([index[_mirror_label(n)] for n in names], dtype=np.int64)
+
 
 class DataError(Exception):
     """Missing, empty or inconsistent dataset files; the message names the file."""
@@ -35,10 +66,13 @@ class Augment:
     gap_p: float = 0.02
     ghosts_mean: float = 0.5
     ghost_margin_mm: float = 200.0
+    # Probability of a left-right mirror image (x reflected about the centroid, the truth's
+    # left and right labels swapped): more distinct poses from the same motions.
+    mirror_p: float = 0.0
 
     @staticmethod
     def off():
-        return Augment(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        return Augment(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def _load(dir_: pathlib.Path, name: str, dtype, ndim: int):
@@ -131,6 +165,12 @@ class Dataset:
                     lo3 = p.min(axis=0) - aug.ghost_margin_mm
                     hi3 = p.max(axis=0) + aug.ghost_margin_mm
                     p = np.concatenate([p, rng.uniform(lo3, hi3, size=(ghosts, 3)).astype(np.float32)])
+                if aug.mirror_p > 0 and rng.random() < aug.mirror_p:
+                    cx = p[:, 0].mean()
+                    p[:, 0] = 2.0 * cx - p[:, 0]
+                    t = truths[b][_MIRROR]
+                    t[:, 0] = 2.0 * cx - t[:, 0]
+                    truths[b] = t
                 if aug.rotate_y_deg > 0 or aug.rotate_xz_deg > 0:
                     r = _rotation(rng, aug)
                     c = p.mean(axis=0)
@@ -157,6 +197,9 @@ class Dataset:
         views = render.render_views(render.normalize(pts, scale, offset), val)
         t = torch.from_numpy(truth)
         return views, render.normalize(t, scale, offset), scale, offset, t
+
+
+_MIRROR = mirror_permutation()
 
 
 def _rotation(rng, aug: Augment):

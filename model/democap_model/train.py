@@ -78,6 +78,8 @@ def main(argv=None):
     ap.add_argument("--pose-only", action="store_true", help="ablation: no marker super-stage")
     ap.add_argument("--views", type=int, default=2, choices=(1, 2))
     ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--mirror-p", type=float, default=0.0,
+                    help="probability of a left-right mirrored sample (augmentation; 0: off)")
     ap.add_argument("--arch", default="staged", choices=("staged", "oml"),
                     help="staged: the DeMoCap network; oml: the direct-regression baseline (wing loss only)")
     ap.add_argument("--seed", type=int, default=1)
@@ -121,7 +123,10 @@ def main(argv=None):
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.steps,
                                                 pct_start=0.05, div_factor=10, final_div_factor=50)
     rng = np.random.default_rng(args.seed)
-    aug = Augment.off() if args.no_augment else Augment()
+    if not 0.0 <= args.mirror_p <= 1.0:
+        print(f"train: --mirror-p must be in [0, 1], got {args.mirror_p}", file=sys.stderr)
+        return 64
+    aug = Augment.off() if args.no_augment else Augment(mirror_p=args.mirror_p)
     ks = keypoint_slice(cfg)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)

@@ -19,7 +19,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "model"))
 
 from democap_model import render  # noqa: E402
-from democap_model.data import Augment, DataError, Dataset, camera_drops  # noqa: E402
+from democap_model.data import (JOINT_NAMES, MARKER_LABELS, Augment, DataError, Dataset,  # noqa: E402
+                                camera_drops, mirror_permutation)
 from democap_model.losses import js_loss, wing  # noqa: E402
 from democap_model.net import MarkersToPose, NetConfig, com3d  # noqa: E402
 
@@ -176,6 +177,42 @@ class Data(unittest.TestCase):
                 np.testing.assert_allclose(d0, d1, rtol=1e-4, atol=0.05)
                 self.assertGreater(float(np.abs(a - r).max()), 1.0)
 
+    def test_the_label_copy_is_the_firmwares(self):
+        import re
+        src = (ROOT / "firmware" / "core" / "src" / "body.rs").read_text()
+        markers = src[src.index("pub const MARKER_LABELS"):src.index("pub const JOINT_NAMES")]
+        joints = src[src.index("pub const JOINT_NAMES"):src.index("pub const JOINT_PARENTS")]
+        self.assertEqual(tuple(re.findall(r'"([A-Z0-9]+)"', markers)), MARKER_LABELS)
+        self.assertEqual(tuple(re.findall(r'"([A-Za-z0-9]+)"', joints)), JOINT_NAMES)
+
+    def test_a_mirrored_sample_is_the_reflected_body_with_left_and_right_swapped(self):
+        perm = mirror_permutation()
+        names = MARKER_LABELS + JOINT_NAMES
+        self.assertEqual(sorted(perm.tolist()), list(range(72)))
+        np.testing.assert_array_equal(perm[perm], np.arange(72))
+        self.assertEqual(names[perm[names.index("LIHAND")]], "RIHAND")
+        self.assertEqual(names[perm[names.index("RightHand")]], "LeftHand")
+        self.assertEqual(names[perm[names.index("STRN")]], "STRN")
+        with tempfile.TemporaryDirectory() as t:
+            ds = Dataset(write_split(t))
+            idx = np.arange(6)
+            off = Augment.off()
+            p0, v0, t0 = ds.clouds(idx, None, None)
+            mirror = Augment(**{**off.__dict__, "mirror_p": 1.0})
+            p1, v1, t1 = ds.clouds(idx, np.random.default_rng(0), mirror)
+            for b in range(6):
+                a, r = p0[b][v0[b]], p1[b][v1[b]]
+                cx = a[:, 0].mean()
+                np.testing.assert_allclose(r[:, 0], 2 * cx - a[:, 0], atol=1e-3)
+                np.testing.assert_array_equal(r[:, 1:], a[:, 1:])
+                # The truth row of the left hand is now the reflected right hand, and so on.
+                np.testing.assert_allclose(t1[b][:, 0], 2 * cx - t0[b][perm, 0], atol=1e-3)
+                np.testing.assert_array_equal(t1[b][:, 1:], t0[b][perm, 1:])
+            # Off by default: the same draws give the unmirrored cloud.
+            p2, v2, t2 = ds.clouds(idx, np.random.default_rng(0), off)
+            np.testing.assert_array_equal(p2, p0)
+            np.testing.assert_array_equal(t2, t0)
+
 
 class Training(unittest.TestCase):
     def test_an_interrupted_run_resumes_where_it_stopped(self):
@@ -235,6 +272,11 @@ class Training(unittest.TestCase):
             te = write_split(t, split="test", seed=1)
             self.assertEqual(train.main(["--train", str(tr), "--val", str(te), "--out", str(pathlib.Path(t) / "r"),
                                          "--steps", "1", "--threads", "1"]), 65)
+            # A mirror probability outside [0, 1] is a usage error, before any training.
+            va = write_split(t, split="val", seed=2)
+            self.assertEqual(train.main(["--train", str(tr), "--val", str(va), "--out", str(pathlib.Path(t) / "m"),
+                                         "--steps", "1", "--threads", "1", "--mirror-p", "1.5"]), 64)
+            self.assertFalse((pathlib.Path(t) / "m").exists())
 
     def test_the_baseline_trains_predicts_a_subset_and_is_not_exported(self):
         from democap_model import export, predict, train
