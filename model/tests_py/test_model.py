@@ -214,6 +214,29 @@ class Data(unittest.TestCase):
             np.testing.assert_array_equal(t2, t0)
 
 
+class Breakdown(unittest.TestCase):
+    def test_arm_error_is_split_by_hand_height(self):
+        from democap_model import breakdown
+        n = 10
+        truth = np.zeros((n, 19, 3), np.float32)
+        truth[:, JOINT_NAMES.index("Neck"), 1] = 1500.0
+        truth[:, JOINT_NAMES.index("RightHand"), 1] = 1000.0
+        truth[:, JOINT_NAMES.index("LeftHand"), 1] = 1000.0
+        truth[:4, JOINT_NAMES.index("RightHand"), 1] = 1900.0   # 4 samples with a hand raised
+        pred = truth.copy()
+        pred[:4, JOINT_NAMES.index("RightHand"), 0] += 400.0     # wrong only there, by 400 mm
+        pred[:, JOINT_NAMES.index("Hips"), 2] += 30.0             # every sample's hips off by 30
+        rows = {band: (share, count, arm, other) for band, share, count, arm, other in breakdown.table(truth, pred)}
+        share, count, arm, other = rows[(200.0, np.inf)]
+        self.assertEqual(count, 4)
+        self.assertAlmostEqual(arm, 100.0, places=4)            # one of four arm joints at 400
+        self.assertAlmostEqual(other, 30.0 / 13, places=4)      # 13 other joints, one at 30
+        self.assertAlmostEqual(rows[(-np.inf, -400.0)][2], 0.0)
+        self.assertEqual(rows[(-np.inf, -400.0)][1], 6)
+        with self.assertRaisesRegex(DataError, "same samples"):
+            breakdown.table(truth, pred[:5])
+
+
 class Training(unittest.TestCase):
     def test_an_interrupted_run_resumes_where_it_stopped(self):
         from democap_model import train
