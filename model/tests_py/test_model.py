@@ -236,6 +236,48 @@ class Breakdown(unittest.TestCase):
         with self.assertRaisesRegex(DataError, "same samples"):
             breakdown.table(truth, pred[:5])
 
+    def test_breakdown_axes_and_swaps(self):
+        from democap_model import breakdown
+        rng = np.random.default_rng(0)
+        n = 8
+        truth = rng.normal(0.0, 300.0, (n, 19, 3)).astype(np.float32)
+        pred = truth.copy()
+        pred[:, JOINT_NAMES.index("Hips"), 2] += 34.0              # z only, one of 17 scored joints
+        pred[:, JOINT_NAMES.index("RightToeBase"), 0] += 999.0      # toes are not scored
+        (mx, bx), (my, by), (mz, bz) = breakdown.axes(truth, pred)
+        self.assertAlmostEqual(mz, 34.0 / 17, places=4)
+        self.assertAlmostEqual(bz, 34.0 / 17, places=4)
+        self.assertAlmostEqual(mx, 0.0, places=4)
+        self.assertAlmostEqual(my + bx + by, 0.0, places=4)
+        rh, lh = JOINT_NAMES.index("RightHand"), JOINT_NAMES.index("LeftHand")
+        pred[:2, [rh, lh]] = truth[:2, [lh, rh]]                     # 2 of 8 samples: hands swapped
+        rows = {r: (share, err, undone) for r, _, share, err, undone in breakdown.swaps(truth, pred)}
+        share, err, undone = rows["RightHand"]
+        self.assertAlmostEqual(share, 0.25)
+        self.assertGreater(err, 0.0)
+        self.assertAlmostEqual(undone, 0.0, places=3)
+        self.assertEqual(rows["RightFoot"][0], 0.0)
+        with self.assertRaisesRegex(DataError, "same samples"):
+            breakdown.swaps(truth, pred[:5])
+
+    def test_breakdown_by_distance_from_the_centre(self):
+        from democap_model import breakdown
+        n = 6
+        truth = np.zeros((n, 19, 3), np.float32)
+        truth[:, :, 0] = np.array([0, 100, 600, 700, 1200, 2000], np.float32)[:, None]
+        truth[:, :, 2] = 300.0            # hips at sqrt(x^2 + 300^2) from the centre: bands 0, 0, 1, 1, 2, 3
+        pred = truth.copy()
+        pred[4:, :, 1] += 50.0            # the two far samples off by 50 mm in every joint
+        points = np.array([80, 80, 60, 60, 40, 20])
+        rows = breakdown.distance(truth, pred, points)
+        self.assertEqual([r[2] for r in rows], [2, 2, 1, 1])
+        self.assertEqual([r[4] for r in rows], [80.0, 60.0, 40.0, 20.0])
+        self.assertAlmostEqual(rows[0][3], 0.0)
+        self.assertAlmostEqual(rows[2][3], 50.0, places=4)
+        self.assertAlmostEqual(rows[3][3], 50.0, places=4)
+        with self.assertRaisesRegex(DataError, "not the same samples"):
+            breakdown.distance(truth, pred, points[:5])
+
 
 class Training(unittest.TestCase):
     def test_an_interrupted_run_resumes_where_it_stopped(self):
@@ -367,6 +409,17 @@ class Training(unittest.TestCase):
         from democap_model import export
         self.assertIsInstance(export.load_checkpoint(ROOT / "model" / "runs" / "main" / "best.pt"),
                               MarkersToPose)
+
+    def test_export_refuses_a_bad_calibration_setting_before_writing(self):
+        from democap_model import export
+        with tempfile.TemporaryDirectory() as t:
+            out = pathlib.Path(t) / "out"
+            ckpt = ROOT / "model" / "runs" / "main" / "best.pt"
+            common = ["--checkpoint", str(ckpt), "--out", str(out), "--calibration", str(t)]
+            self.assertEqual(export.main(common + ["--calibration-percentile", "30"]), 64)
+            self.assertEqual(export.main(common + ["--calibration-percentile", "100.5"]), 64)
+            self.assertEqual(export.main(common + ["--calibration-samples", "0"]), 64)
+            self.assertFalse(out.exists())
 
     def test_the_exported_graph_equals_the_training_graph(self):
         torch.manual_seed(0)
