@@ -8,8 +8,11 @@ output with zero point 0), per tensor (QLinearConv with uint8
 activations and int8 weights): tract runs exactly that form as an integer GEMM with the
 requantization fused (`../shared/docs/tract.md`). Concat, the heatmap Adds and the CoM3D head
 stay float between DequantizeLinear and QuantizeLinear; no com.microsoft op is emitted.
-Activation ranges: the 99.99th percentile of 600 training frames (chosen on val over MinMax
-on 200 and on 600 frames: int8 - fp32 MPJPE 0.8 mm against 7.0 and 2.2 mm).
+Activation ranges: the 99.9999th percentile of 600 training frames, chosen on val for each
+shipped model (model/README.md): for the first, 99.99 over MinMax on 200 and on 600 frames
+(int8 - fp32 MPJPE 0.8 mm against 7.0 and 2.2); for the fourth-stage model, 99.9999 over
+99.9, 99.99, 99.999 and MinMax (0.35 mm on every 8th val sample, against 4.2, 1.1, 0.6 and
+0.6).
 """
 
 from __future__ import annotations
@@ -64,7 +67,8 @@ class _Reader:
         self.i = 0
 
 
-def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray):
+def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray,
+                  percentile: float = 99.9999):
     from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType,
                                           quantize_static)
     if len(calibration_views) == 0:
@@ -73,7 +77,7 @@ def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.n
                     quant_format=QuantFormat.QOperator, per_channel=False,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                     op_types_to_quantize=["Conv", "Relu"], calibrate_method=CalibrationMethod.Percentile,
-                    extra_options={"CalibPercentile": 99.99})
+                    extra_options={"CalibPercentile": percentile})
     import onnx
     model = onnx.load(str(out))
     bad = sorted({n.op_type for n in model.graph.node if n.domain not in ("", "ai.onnx")})
@@ -111,7 +115,17 @@ def main(argv=None):
     ap.add_argument("--calibration", type=pathlib.Path, required=True,
                     help="a dataset split of training frames (never val or test)")
     ap.add_argument("--calibration-samples", type=int, default=600)
+    ap.add_argument("--calibration-percentile", type=float, default=99.9999,
+                    help="activation ranges at this percentile of the calibration frames' values")
     args = ap.parse_args(argv)
+    if args.calibration_samples < 1:
+        print(f"export: --calibration-samples must be at least 1, got {args.calibration_samples}",
+              file=sys.stderr)
+        return 64
+    if not 50.0 < args.calibration_percentile <= 100.0:
+        print(f"export: --calibration-percentile must be in (50, 100], got {args.calibration_percentile}",
+              file=sys.stderr)
+        return 64
     try:
         net = load_checkpoint(args.checkpoint)
         if not isinstance(net, MarkersToPose):
@@ -127,7 +141,7 @@ def main(argv=None):
         rng = np.random.default_rng(7)
         idx = rng.choice(len(ds), size=min(args.calibration_samples, len(ds)), replace=False)
         views = ds.render_samples(np.sort(idx))[0].numpy().reshape(-1, 2, 1, VIEW_SIZE, VIEW_SIZE)
-        quantize_int8(fp32, int8, views)
+        quantize_int8(fp32, int8, views, args.calibration_percentile)
         # The per-view branches, for the two views on two threads (split_views.py).
         branches = split_views.split(fp32) + split_views.split(int8)
         for p in (fp32, int8, *branches):
