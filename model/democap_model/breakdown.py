@@ -31,6 +31,7 @@ from .data import JOINT_NAMES, DataError, _load
 ARM = tuple(JOINT_NAMES.index(n) for n in ("RightForeArm", "RightHand", "LeftForeArm", "LeftHand"))
 HANDS = (JOINT_NAMES.index("RightHand"), JOINT_NAMES.index("LeftHand"))
 NECK = JOINT_NAMES.index("Neck")
+HIPS = JOINT_NAMES.index("Hips")
 TOES = (JOINT_NAMES.index("RightToeBase"), JOINT_NAMES.index("LeftToeBase"))
 OTHER = tuple(j for j in range(len(JOINT_NAMES)) if j not in ARM and j not in TOES)
 SCORED = tuple(j for j in range(len(JOINT_NAMES)) if j not in TOES)
@@ -46,19 +47,25 @@ def _check(truth_mm: np.ndarray, pred_mm: np.ndarray):
                         "[n, 19, 3] for the same samples (is --every the one they were predicted with?)")
 
 
+def _by_band(key: np.ndarray, bands, *columns: np.ndarray):
+    """Rows (band, share, samples, mean of each column over the band's samples) for a per-sample
+    key [n] and columns whose first axis is the sample (the mean is over every value of the
+    band's rows; NaN where a band is empty)."""
+    rows = []
+    for lo, hi in bands:
+        m = (key >= lo) & (key < hi)
+        n = int(m.sum())
+        means = [float(np.nanmean(c[m])) if n else float("nan") for c in columns]
+        rows.append(((lo, hi), n / len(key), n, *means))
+    return rows
+
+
 def table(truth_mm: np.ndarray, pred_mm: np.ndarray):
     """Rows (band, share, samples, arm error mm, other joints' error mm) for joints [n, 19, 3]."""
     _check(truth_mm, pred_mm)
     err = np.linalg.norm(pred_mm - truth_mm, axis=-1)
     height = truth_mm[:, HANDS, 1].max(axis=1) - truth_mm[:, NECK, 1]
-    rows = []
-    for lo, hi in BANDS_MM:
-        m = (height >= lo) & (height < hi)
-        n = int(m.sum())
-        arm = float(np.nanmean(err[m][:, ARM])) if n else float("nan")
-        other = float(np.nanmean(err[m][:, OTHER])) if n else float("nan")
-        rows.append(((lo, hi), n / len(err), n, arm, other))
-    return rows
+    return _by_band(height, BANDS_MM, err[:, ARM], err[:, OTHER])
 
 
 def axes(truth_mm: np.ndarray, pred_mm: np.ndarray):
@@ -91,16 +98,9 @@ def distance(truth_mm: np.ndarray, pred_mm: np.ndarray, cloud_points: np.ndarray
     _check(truth_mm, pred_mm)
     if cloud_points.shape != (len(truth_mm),):
         raise DataError(f"{cloud_points.shape[0]} cloud sizes for {len(truth_mm)} samples: not the same samples")
-    radius = np.linalg.norm(truth_mm[:, JOINT_NAMES.index("Hips")][:, [0, 2]], axis=1)
+    radius = np.linalg.norm(truth_mm[:, HIPS][:, [0, 2]], axis=1)
     err = np.linalg.norm(pred_mm - truth_mm, axis=-1)[:, SCORED]
-    rows = []
-    for lo, hi in RADII_MM:
-        m = (radius >= lo) & (radius < hi)
-        n = int(m.sum())
-        e = float(np.nanmean(err[m])) if n else float("nan")
-        c = float(np.mean(cloud_points[m])) if n else float("nan")
-        rows.append(((lo, hi), n / len(err), n, e, c))
-    return rows
+    return _by_band(radius, RADII_MM, err, cloud_points)
 
 
 def main(argv=None):

@@ -35,6 +35,8 @@ INPUT = "views"
 OUTPUTS = ["keypoints", "confidence"]
 OPSET = 17
 MAX_BYTES = 10 * 1024 * 1024
+# Activation ranges at this percentile of the calibration frames' values (chosen on val).
+CALIBRATION_PERCENTILE = 99.9999
 
 
 def export_fp32(net: MarkersToPose, path: pathlib.Path):
@@ -68,7 +70,7 @@ class _Reader:
 
 
 def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray,
-                  percentile: float = 99.9999):
+                  percentile: float = CALIBRATION_PERCENTILE):
     from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType,
                                           quantize_static)
     if len(calibration_views) == 0:
@@ -115,7 +117,7 @@ def main(argv=None):
     ap.add_argument("--calibration", type=pathlib.Path, required=True,
                     help="a dataset split of training frames (never val or test)")
     ap.add_argument("--calibration-samples", type=int, default=600)
-    ap.add_argument("--calibration-percentile", type=float, default=99.9999,
+    ap.add_argument("--calibration-percentile", type=float, default=CALIBRATION_PERCENTILE,
                     help="activation ranges at this percentile of the calibration frames' values")
     args = ap.parse_args(argv)
     if args.calibration_samples < 1:

@@ -248,7 +248,9 @@ class Breakdown(unittest.TestCase):
         self.assertAlmostEqual(mz, 34.0 / 17, places=4)
         self.assertAlmostEqual(bz, 34.0 / 17, places=4)
         self.assertAlmostEqual(mx, 0.0, places=4)
-        self.assertAlmostEqual(my + bx + by, 0.0, places=4)
+        self.assertAlmostEqual(my, 0.0, places=4)
+        self.assertAlmostEqual(bx, 0.0, places=4)
+        self.assertAlmostEqual(by, 0.0, places=4)
         rh, lh = JOINT_NAMES.index("RightHand"), JOINT_NAMES.index("LeftHand")
         pred[:2, [rh, lh]] = truth[:2, [lh, rh]]                     # 2 of 8 samples: hands swapped
         rows = {r: (share, err, undone) for r, _, share, err, undone in breakdown.swaps(truth, pred)}
