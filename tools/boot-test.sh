@@ -7,14 +7,23 @@
 # the gpiod trigger and LED paths against the kernel's GPIO character device and streams a
 # vivid V4L2 device; its report comes back over the serial console.
 #
-#   tools/boot-test.sh            # about 15 min the first time (root filesystem), then ~5
+#   tools/boot-test.sh            # about 15 min the first time (root filesystem), then ~2
+#   tools/boot-test.sh --tools    # only step 1: the host's packages (apt-get)
+#   tools/boot-test.sh --rootfs   # only steps 1 and 2: the packages and the root filesystem
 #
 # Needs root (debootstrap, binfmt_misc). Installs debootstrap, qemu-system-arm,
-# qemu-user-static and the aarch64 cross gcc from Debian. The root filesystem is cached in
-# target/boot-test/rootfs (remove it to rebuild). Exits 0 only if the host received solved
-# pose frames from the guest and every guest check passed. Not run by .ci/run (see
-# docs/yocto.md for the time it takes).
+# qemu-user-static, qemu-user and the aarch64 cross gcc from Debian. The root filesystem is
+# cached in target/boot-test/rootfs, or $DEMOCAP_BOOT_DIR/rootfs (remove it to rebuild).
+# Exits 0 only if the host received solved pose frames from the guest and every guest check
+# passed. .ci/run makes the root filesystem (--rootfs) beside tools/cross-test.sh, then runs
+# the whole test (see docs/yocto.md for the time it takes).
 set -euo pipefail
+only=
+case "${1:-}" in
+    "") ;;
+    --tools|--rootfs) only=$1 ;;
+    *) echo "boot-test: unknown argument '$1' (expected --tools, --rootfs or nothing)" >&2; exit 64 ;;
+esac
 cd "$(dirname "$0")/.."
 root=$(pwd)
 work=${DEMOCAP_BOOT_DIR:-$root/target/boot-test}
@@ -29,19 +38,23 @@ mkdir -p "$work"
 say() { echo "boot-test: $*"; }
 
 # 1. Tools.
+# qemu-user is tools/cross-test.sh's runner: installed here too, so that when .ci/run makes
+# the root filesystem beside the cross tests, no second apt-get runs during them.
 if ! command -v debootstrap >/dev/null || ! command -v qemu-system-aarch64 >/dev/null \
-    || [ ! -e /usr/libexec/qemu-binfmt/aarch64-binfmt-P ] \
+    || [ ! -e /usr/libexec/qemu-binfmt/aarch64-binfmt-P ] || ! command -v qemu-aarch64 >/dev/null \
     || ! command -v aarch64-linux-gnu-gcc >/dev/null || ! command -v mkfs.ext4 >/dev/null; then
     apt-get update -q >/dev/null
     DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
-        debootstrap qemu-system-arm qemu-user-static gcc-aarch64-linux-gnu libc6-dev-arm64-cross \
-        e2fsprogs >/dev/null
+        debootstrap qemu-system-arm qemu-user-static qemu-user gcc-aarch64-linux-gnu \
+        libc6-dev-arm64-cross e2fsprogs >/dev/null
 fi
 rustup target list --installed | grep -qx $target || rustup target add $target
 # The arm64 packages' scripts run under qemu-user through binfmt_misc.
 [ -e /proc/sys/fs/binfmt_misc/register ] || mount -t binfmt_misc binfmt_misc /proc/sys/fs/binfmt_misc
 [ -e /proc/sys/fs/binfmt_misc/qemu-aarch64 ] \
     || cat /usr/lib/binfmt.d/qemu-aarch64.conf > /proc/sys/fs/binfmt_misc/register
+
+[ "$only" = --tools ] && exit 0
 
 # 2. The root filesystem (cached).
 rootfs=$work/rootfs
@@ -56,6 +69,7 @@ if [ "$(cat "$work/rootfs.done" 2>/dev/null)" != "$suite $pkgs" ]; then
         -s /usr/sbin/nologin democap
     echo "$suite $pkgs" > "$work/rootfs.done"
 fi
+[ "$only" = --rootfs ] && { say "root filesystem ready in $rootfs"; exit 0; }
 
 # 3. The aarch64 build: the binary and the board crate's GPIO chip tests.
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc

@@ -45,5 +45,6 @@ skip+=(--skip a_stalled_and_a_late_camera --skip a_failing_model_call)
 skip+=(--skip a_camera_unplugged_mid_run --skip the_selftest_passes)
 # The same for the health test: it judges a camera missing by a 100 ms set deadline.
 skip+=(--skip without_its_calibration_file_the_box_streams_flagged)
-echo "== aarch64: build and test under qemu-aarch64"
+echo "== [$SECONDS s] aarch64: build and test under qemu-aarch64"
 cargo test --locked --no-fail-fast --workspace --target aarch64-unknown-linux-gnu -- "${skip[@]}"
+echo "== [$SECONDS s] tools/cross-test.sh passed"
