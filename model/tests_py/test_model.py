@@ -436,5 +436,50 @@ class Training(unittest.TestCase):
         self.assertEqual(tuple(kp.shape), (72, 3))
 
 
+
+class Widen(unittest.TestCase):
+    def test_a_widened_network_computes_what_the_trained_one_computes(self):
+        from democap_model.widen import widen
+        views = torch.rand(2, 2, 160, 160) * (torch.rand(2, 2, 160, 160) > 0.97)
+        for markers in (True, False):
+            torch.manual_seed(0)
+            net = MarkersToPose(NetConfig(width=8, markers=markers))
+            wide = widen(net, 12, seed=1)
+            self.assertEqual(wide.cfg.width, 12)
+            self.assertGreater(sum(p.numel() for p in wide.parameters()),
+                               sum(p.numel() for p in net.parameters()))
+            with torch.no_grad():
+                a, b = net(views), wide(views)
+            for key in ("keypoints", "confidence", "logp"):
+                np.testing.assert_allclose(a[key].numpy(), b[key].numpy(), atol=1e-5, err_msg=key)
+            # The new channels learn: the zero weights that read them into a heatmap get a gradient.
+            wide(views)["keypoints"].sum().backward()
+            last = wide.body.joint_stages[0][-1]
+            self.assertEqual(last.in_channels, 12)
+            self.assertGreater(float(last.weight.grad[:, 8:].abs().max()), 0.0)
+        with self.assertRaises(ValueError):
+            widen(net, 8)
+        from democap_model.net import build
+        with self.assertRaises(ValueError):
+            widen(build(NetConfig(width=8, arch="oml")), 12)
+
+    def test_the_widened_checkpoint_starts_a_wider_run(self):
+        from democap_model import widen
+        torch.manual_seed(0)
+        net = MarkersToPose(NetConfig(width=8))
+        with tempfile.TemporaryDirectory() as t:
+            ckpt, out = pathlib.Path(t) / "a.pt", pathlib.Path(t) / "w" / "init.pt"
+            torch.save({"config": net.cfg.to_dict(), "model": net.state_dict(), "step": 7}, str(ckpt))
+            self.assertEqual(widen.main(["--checkpoint", str(pathlib.Path(t) / "none.pt"), "--width", "12",
+                                         "--out", str(out)]), 66)
+            self.assertEqual(widen.main(["--checkpoint", str(ckpt), "--width", "6", "--out", str(out)]), 64)
+            self.assertFalse(out.exists())
+            self.assertEqual(widen.main(["--checkpoint", str(ckpt), "--width", "12", "--out", str(out)]), 0)
+            state = torch.load(str(out), weights_only=False)
+            self.assertEqual(NetConfig.from_dict(state["config"]), NetConfig(width=12))
+            self.assertEqual(state["step"], 7)
+            wide = MarkersToPose(NetConfig(width=12))
+            wide.load_state_dict(state["model"])
+
 if __name__ == "__main__":
     unittest.main()

@@ -230,9 +230,19 @@ fn selftest_without_cameras_says_so_and_exits_69_and_passes_on_the_simulated_rig
     assert_eq!(out.status.code(), Some(69), "{stderr}");
     assert!(stderr.contains("no D415 found"), "{stderr}");
     assert!(stderr.contains("democap selftest --sim"), "{stderr}");
-    // The same checks on the simulated rig: every camera reported, and a pass.
+    // The same checks on the simulated rig: every camera reported, and a pass. A 150 ms set
+    // deadline, as in tests/tests/camera_faults.rs: the simulated cameras render on the CPU,
+    // and with the default 27 ms, on a 2-core machine with nothing else running, half their
+    // frames missed their pulse once (a clean-clone run: 22-37 of 61 on their pulse).
     let out = democap()
-        .args(["selftest", "--sim", "--seconds", "2"])
+        .args([
+            "selftest",
+            "--sim",
+            "--seconds",
+            "2",
+            "--set-deadline-ms",
+            "150",
+        ])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
