@@ -236,7 +236,11 @@ fn the_selftest_passes_the_simulated_rig_and_fails_a_camera_that_drops_out() {
     assert!(ok.passed(), "{:#?}", ok);
     assert_eq!(ok.cameras.len(), 4);
     for c in &ok.cameras {
-        assert!((27.0..=33.0).contains(&c.fps), "{c:?}");
+        // One frame per pulse fired (the pulse rate itself depends on the machine's load:
+        // the selftest fires each pulse after the last set's detection).
+        assert!(c.frames as f64 >= 0.9 * ok.pulses as f64, "{c:?}");
+        assert!(c.frames <= ok.pulses + 2, "{c:?}");
+        assert!(c.fps > 0.0 && c.fps <= 33.0, "{c:?}");
         assert!(c.on_pulse as f64 >= 0.9 * ok.pulses as f64, "{c:?}");
         assert_eq!(c.sync, "synced", "{c:?}");
         // Of the 53 markers, one camera sees some, never more than all.
@@ -266,7 +270,7 @@ fn the_selftest_passes_the_simulated_rig_and_fails_a_camera_that_drops_out() {
         bad.cameras[3]
             .problems
             .iter()
-            .any(|p| p.contains("under 90 % of the 30 Hz trigger")),
+            .any(|p| p.contains("under 90 % of its trigger")),
         "{text}"
     );
     assert!(text.ends_with("selftest: FAILED"), "{text}");

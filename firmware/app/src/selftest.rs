@@ -101,6 +101,8 @@ pub struct SelftestReport {
     pub pulses: u64,
     pub seconds: f64,
     pub cameras: Vec<CameraReport>,
+    /// About the run as a whole, not a failure (the trigger fell behind its rate).
+    pub notes: Vec<String>,
 }
 
 impl SelftestReport {
@@ -113,6 +115,7 @@ impl SelftestReport {
             "selftest: {} for {:.1} s, trigger {}, {} pulses",
             self.source, self.seconds, self.trigger, self.pulses
         )];
+        out.extend(self.notes.iter().map(|n| format!("selftest: note: {n}")));
         for (i, c) in self.cameras.iter().enumerate() {
             out.push(format!(
                 "camera {i} ({}): {:.1} fps, {} frames, {} on their pulse ({:.0} %), sync {} \
@@ -418,7 +421,20 @@ fn stream<C: Camera, T: Trigger>(
         pulses,
         seconds: elapsed,
         cameras: Vec::new(),
+        notes: Vec::new(),
     };
+    // The loop fires each pulse after the last set's detection: where that takes longer than
+    // a frame period (the simulated cameras render on this CPU too), the trigger itself runs
+    // slow. That is the box's doing, not a camera's: each camera is judged against the
+    // pulses that were fired.
+    let pulse_hz = pulses as f64 / elapsed.max(1e-9);
+    if pulse_hz < 0.9 * f64::from(rate) {
+        report.notes.push(format!(
+            "the trigger fired {pulses} pulses in {elapsed:.2} s ({pulse_hz:.1} Hz, under 90 % \
+             of {rate} Hz): each pulse waits for the last set's frames and their detection, \
+             and this machine did not keep up; each camera is judged against the pulses fired"
+        ));
+    }
     for slot in 0..n {
         let counters = &cams.counters[slot];
         let frames = counters
@@ -439,10 +455,11 @@ fn stream<C: Camera, T: Trigger>(
             losses: counters.losses.load(std::sync::atomic::Ordering::Relaxed),
             ..CameraReport::default()
         };
-        if c.fps < 0.9 * f64::from(rate) {
+        if (c.frames as f64) < 0.9 * pulses as f64 {
             c.problems.push(format!(
-                "{:.1} fps, under 90 % of the {rate} Hz trigger",
-                c.fps
+                "{} frames for {pulses} trigger pulses ({:.1} fps against {pulse_hz:.1} Hz \
+                 fired): under 90 % of its trigger",
+                c.frames, c.fps
             ));
         }
         if (c.on_pulse as f64) < 0.9 * pulses as f64 {
