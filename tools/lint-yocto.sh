@@ -16,7 +16,7 @@ cd "$(dirname "$0")/.."
 .venv/bin/python tools/yocto-crates.py --check
 .venv/bin/python tools/check-kas.py
 cd yocto/meta-democap
-out=$(../../.venv/bin/oelint-adv --quiet --release wrynose --relpaths --jobs 1 \
+out=$(../../.venv/bin/python -m oelint_adv --quiet --release wrynose --relpaths --jobs 1 \
     --suppress oelint.vars.homepageping \
     --suppress oelint.vars.srcurifile \
     --suppress oelint.var.bbclassextend \

@@ -24,13 +24,16 @@ fi
 if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
+# pip by the environment's own path (.venv may be a link to it, .ci/run's cache): what pip
+# installs then names that path, not this clone's.
+py=$(cd .venv && pwd -P)/bin/python
 if ! .venv/bin/python -c 'import numpy, ezc3d, bvh, cv2, oelint_adv' 2>/dev/null; then
-    .venv/bin/python -m pip install --quiet --disable-pip-version-check \
+    "$py" -m pip install --quiet --disable-pip-version-check \
         -r tools/python/requirements.txt
 fi
 # The training code and the onnxruntime side of the model checks (model/requirements.txt;
 # PyPI's torch brings its CUDA runtime wheels, about 5 GB, once).
 if ! .venv/bin/python -c 'import torch, onnx, onnxruntime, tqdm' 2>/dev/null; then
-    .venv/bin/python -m pip install --quiet --disable-pip-version-check \
+    "$py" -m pip install --quiet --disable-pip-version-check \
         -r model/requirements.txt
 fi
