@@ -274,4 +274,25 @@ fn the_selftest_passes_the_simulated_rig_and_fails_a_camera_that_drops_out() {
         "{text}"
     );
     assert!(text.ends_with("selftest: FAILED"), "{text}");
+    // Every frame of camera 0 60 ms late, and a set deadline that waits for it: each pulse
+    // waits for the last set, so the trigger itself falls behind its 30 Hz. That is a note on
+    // the run, not a failure of the cameras, which each delivered a frame per pulse fired.
+    let slow = selftest_report(&SelftestArgs {
+        sim: true,
+        seconds: 1.0,
+        set_deadline_ms: Some(150.0),
+        sim_fault: vec!["cam0:late=60".into()],
+        ..SelftestArgs::default()
+    })
+    .unwrap();
+    let text = slow.lines().join("\n");
+    println!("{text}");
+    assert!(slow.pulses as f64 / slow.seconds < 20.0, "{text}");
+    assert!(
+        slow.notes
+            .iter()
+            .any(|n| n.contains("Hz, under 90 % of 30 Hz")),
+        "{text}"
+    );
+    assert!(slow.passed(), "{text}");
 }
