@@ -57,16 +57,35 @@ rustup target list --installed | grep -qx $target || rustup target add $target
 [ "$only" = --tools ] && exit 0
 
 # 2. The root filesystem (cached).
+# debootstrap mounts /proc and /sys inside the tree it builds; a run killed half-way (a
+# session's end, CI's trap) leaves them mounted, and then no rm can remove that tree. So it
+# builds into rootfs.partial, which is unmounted before it is removed, and is renamed only
+# once complete.
 rootfs=$work/rootfs
+unmount_under() {
+    awk -v d="$1" '$2 == d || index($2, d "/") == 1 { print $2 }' /proc/mounts | sort -r \
+        | while read -r m; do umount -l "$m" || say "could not unmount $m"; done
+}
+remove_tree() {
+    unmount_under "$1"
+    rm -rf --one-file-system "$1"
+}
 if [ "$(cat "$work/rootfs.done" 2>/dev/null)" != "$suite $pkgs" ]; then
     say "debootstrap $suite arm64 into $rootfs (once; about 10 min)"
-    rm -rf "$rootfs" "$work/rootfs.done"
-    debootstrap --arch=arm64 --variant=minbase --include=$pkgs $suite "$rootfs" "$mirror" \
+    partial=$rootfs.partial
+    rm -f "$work/rootfs.done"
+    remove_tree "$rootfs"
+    remove_tree "$partial"
+    trap 'unmount_under "$partial"' EXIT
+    debootstrap --arch=arm64 --variant=minbase --include=$pkgs $suite "$partial" "$mirror" \
         > "$work/debootstrap.log" 2>&1 || { tail -20 "$work/debootstrap.log"; exit 1; }
     # The recipe's users and groups (GROUPADD_PARAM / USERADD_PARAM in democap_0.1.0.bb).
-    chroot "$rootfs" groupadd -r gpio
-    chroot "$rootfs" useradd -r -U -G video,plugdev,gpio -d /var/lib/democap \
+    chroot "$partial" groupadd -r gpio
+    chroot "$partial" useradd -r -U -G video,plugdev,gpio -d /var/lib/democap \
         -s /usr/sbin/nologin democap
+    unmount_under "$partial"
+    trap - EXIT
+    mv "$partial" "$rootfs"
     echo "$suite $pkgs" > "$work/rootfs.done"
 fi
 [ "$only" = --rootfs ] && { say "root filesystem ready in $rootfs"; exit 0; }

@@ -1,5 +1,6 @@
 //! The allocation proof: after warm-up, detect + fuse + normalize + render + decode over
-//! 1,000 simulated frame sets make no heap allocation. The simulated cameras render each
+//! 1,000 simulated frame sets (`DEMOCAP_ZERO_ALLOC_SETS` sets another count) make no heap
+//! allocation. The simulated cameras render each
 //! frame before the counted pipeline takes it (`capture_and_process` then only lends it);
 //! their rendering is counted separately and must be allocation-free as well.
 //!
@@ -100,7 +101,15 @@ fn hot_path_makes_no_allocation_after_warm_up() {
     let mut keypoints = [Keypoint::default(); KEYPOINT_COUNT];
 
     let warm_up = 20;
-    let counted = 1_000;
+    // 1,000 natively (the foundation issue's count). Under qemu-aarch64 a frame set takes
+    // about a second, so `tools/cross-test.sh --quick` (CI) asks for fewer.
+    let counted: usize = match std::env::var("DEMOCAP_ZERO_ALLOC_SETS") {
+        Ok(v) => v.parse().unwrap_or_else(|_| {
+            panic!("DEMOCAP_ZERO_ALLOC_SETS={v:?} is not a count of frame sets")
+        }),
+        Err(_) => 1_000,
+    };
+    assert!(counted > 0, "DEMOCAP_ZERO_ALLOC_SETS must be at least 1");
     let (mut core_allocs, mut sim_allocs) = (0u64, 0u64);
     let mut decoded = 0usize;
     for frame in 0..(warm_up + counted) {
