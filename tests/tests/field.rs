@@ -28,7 +28,7 @@ fn without_its_calibration_file_the_box_streams_flagged_and_says_so() {
     ));
     let args = RunArgs {
         // 2 s at 30 Hz, then camera 2 stalls: each later set waits out the deadline for it.
-        frames: Some(150),
+        frames: Some(110),
         model: "off".into(),
         udp: format!("127.0.0.1:{port}"),
         http: "off".into(),
@@ -37,14 +37,16 @@ fn without_its_calibration_file_the_box_streams_flagged_and_says_so() {
         status_interval_secs: 0.5,
         status_led: "sim".into(),
         sim_fault: vec!["cam2:stall@60".into()],
-        // Generous, so a loaded machine's slow rendering is not judged a missing camera.
-        set_deadline_ms: Some(100.0),
+        // Generous, so a loaded machine's slow rendering is not judged a missing camera: a
+        // clean-clone CI run on a slow 2-core machine rendered each simulated frame set in
+        // 66-104 ms, and at 100 ms the cameras that were streaming went intermittent.
+        set_deadline_ms: Some(300.0),
         ..RunArgs::default()
     };
     let report = democap::run::run_with_report(&args).unwrap();
     receiver.join().unwrap();
     let (frames, uncalibrated) = *seen.lock().unwrap();
-    assert_eq!(frames, 150, "every frame set was sent");
+    assert_eq!(frames, 110, "every frame set was sent");
     assert_eq!(uncalibrated, frames, "every frame is flagged uncalibrated");
     let said = &report.state_changes;
     assert_eq!(
@@ -70,8 +72,8 @@ fn without_its_calibration_file_the_box_streams_flagged_and_says_so() {
             .count();
         assert_eq!(lines, 1, "camera {cam}: {said:#?}");
     }
-    // Degraded blinks at 1 Hz: 2 switches a second over the ~10 s after the first status
-    // interval; steady (ok) would be 1.
+    // Degraded blinks at 1 Hz: 2 switches a second over the 15-20 s of the run (50 stalled
+    // sets wait out 300 ms each); steady (ok) would be 1.
     assert!(
         report.led_switches >= 8,
         "{} LED switches",
