@@ -94,21 +94,31 @@ fi
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
 export BINDGEN_EXTRA_CLANG_ARGS_aarch64_unknown_linux_gnu="--sysroot=/usr/aarch64-linux-gnu"
 say "cross-building democap for $target"
-cargo build --locked -q -p democap --bin democap --target $target
-# The board crate's kernel tests (GPIO chip, V4L2 node, USB gadget), run in the guest
-# against its kernel's drivers.
-kernel_tests=$(cargo test --locked -q -p democap-board --test gpio_trigger --test v4l2_node \
-    --test usb_gadget \
-    --target $target --no-run --message-format=json 2>/dev/null \
-    | python3 -c 'import json,sys
+# The binary and the board crate's kernel tests (GPIO chip, V4L2 node, USB gadget; run in
+# the guest against its kernel's drivers), taken from the build of tools/cross-test.sh's
+# command: the same packages and features, so after the cross tests nothing is rebuilt
+# (building them by `-p` unifies features differently and recompiled v4l, the board crate
+# and their dependents: minutes on a slow machine).
+built=$(cargo test --locked -q --workspace --target $target --no-run --message-format=json \
+    2>/dev/null | python3 -c 'import json,sys
 for l in sys.stdin:
     m=json.loads(l)
-    if m.get("reason")=="compiler-artifact" and m.get("executable"): print(m["executable"])')
+    t=m.get("target", {})
+    if m.get("reason")!="compiler-artifact" or not m.get("executable"): continue
+    if t.get("name")=="democap" and t.get("kind")==["bin"] and not m["profile"]["test"]:
+        print("bin", m["executable"])
+    elif "democap-board" in m["package_id"] and t.get("kind")==["test"] \
+            and t.get("name") in ("gpio_trigger", "v4l2_node", "usb_gadget"):
+        print("test", m["executable"])') \
+    || { say "FAILED: the aarch64 build (cargo test --workspace --target $target --no-run)"; exit 1; }
+democap_bin=$(awk '$1 == "bin" { print $2 }' <<<"$built")
+kernel_tests=$(awk '$1 == "test" { print $2 }' <<<"$built")
+[ -n "$democap_bin" ] || { say "FAILED: the aarch64 democap binary was not built"; exit 1; }
 [ "$(wc -w <<<"$kernel_tests")" = 3 ] || { say "FAILED: the kernel test binaries were not built"; exit 1; }
 
 # 4. What the Yocto recipe installs, into the guest; the guest's changes to the config.
 y=yocto/meta-democap/recipes-democap/democap/files
-install -D -m 0755 "target/$target/debug/democap" "$rootfs/usr/bin/democap"
+install -D -m 0755 "$democap_bin" "$rootfs/usr/bin/democap"
 aarch64-linux-gnu-strip "$rootfs/usr/bin/democap"
 for f in democap-int8 democap-fp32 democap-int8.view0 democap-int8.view1 \
          democap-fp32.view0 democap-fp32.view1; do

@@ -6,7 +6,7 @@
 # natively in tools/test.sh.
 #
 #   tools/cross-test.sh           # every other test: about 45 min on a slow 2-core machine
-#   tools/cross-test.sh --quick   # what CI runs: also leaves out four image-level
+#   tools/cross-test.sh --quick   # what CI runs: also leaves out five image-level
 #                                 # simulations (below) and counts 30 frame sets, not 1,000,
 #                                 # in the core's allocation proof; about 15 min
 set -euo pipefail
@@ -57,13 +57,14 @@ skip+=(--skip a_camera_unplugged_mid_run --skip the_selftest_passes)
 # The same for the health test: it judges a camera missing by a 100 ms set deadline.
 skip+=(--skip without_its_calibration_file_the_box_streams_flagged)
 if [ $quick = 1 ]; then
-    # Each renders hundreds of simulated frame sets, 2-4 min apiece under emulation (CI's
-    # log of the full run: 231 s, about 150 s, 113 s, 42 s), and each runs natively in
-    # tools/test.sh. What they check on aarch64 is covered here by the golden vectors (the
-    # core's results byte for byte), the renderer's bit-identity test and the other
-    # simulated-rig tests, which stay in.
+    # Each renders hundreds of simulated frame sets, 1-6 min apiece under emulation (CI's
+    # logs: 231 s, about 150 s, 113 s, 42 s, and 341 s for the control endpoint's 400
+    # sets), and each runs natively in tools/test.sh. What they check on aarch64 is covered
+    # here by the golden vectors (the core's results byte for byte), the renderer's
+    # bit-identity test and the other simulated-rig and endpoint tests, which stay in.
     skip+=(--skip every_frame_finds_its_pulse --skip noise_on_statistics_stay_within_bounds
-           --skip point_level_matches_image_level --skip single_camera_error_at_1_5m)
+           --skip point_level_matches_image_level --skip single_camera_error_at_1_5m
+           --skip status_recording_errors_and_discovery)
     # The core's allocation proof: 1,000 frame sets took 1,129 s under emulation; 30 after
     # the warm-up show an allocation on the aarch64 build as well.
     export DEMOCAP_ZERO_ALLOC_SETS=30
