@@ -54,7 +54,7 @@ skip+=(--skip a_stalled_and_a_late_camera --skip a_failing_model_call)
 # The same for the unplug test (it counts frames of a 30 Hz rig against a 2 s absence) and
 # the selftest (it judges each camera's frame rate).
 skip+=(--skip a_camera_unplugged_mid_run --skip the_selftest_passes)
-# The same for the health test: it judges a camera missing by a 100 ms set deadline.
+# The same for the health test: it judges a camera missing by a 300 ms set deadline.
 skip+=(--skip without_its_calibration_file_the_box_streams_flagged)
 if [ $quick = 1 ]; then
     # Each renders hundreds of simulated frame sets, 1-6 min apiece under emulation (CI's
