@@ -91,15 +91,12 @@ fi
 [ "$only" = --rootfs ] && { say "root filesystem ready in $rootfs"; exit 0; }
 
 # 3. The aarch64 build: the binary and the board crate's GPIO chip tests.
-export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
-export BINDGEN_EXTRA_CLANG_ARGS_aarch64_unknown_linux_gnu="--sysroot=/usr/aarch64-linux-gnu"
 say "cross-building democap for $target"
 # The binary and the board crate's kernel tests (GPIO chip, V4L2 node, USB gadget; run in
-# the guest against its kernel's drivers), taken from the build of tools/cross-test.sh's
-# command: the same packages and features, so after the cross tests nothing is rebuilt
-# (building them by `-p` unifies features differently and recompiled v4l, the board crate
-# and their dependents: minutes on a slow machine).
-built=$(cargo test --locked -q --workspace --target $target --no-run --message-format=json \
+# the guest against its kernel's drivers), taken from tools/cross-test.sh's build (the
+# settings both source): after the cross tests nothing is rebuilt.
+. tools/aarch64-build.sh
+built=$(cargo test "${aarch64_test_build[@]}" -q --no-run --message-format=json \
     2>/dev/null | python3 -c 'import json,sys
 for l in sys.stdin:
     m=json.loads(l)
@@ -110,7 +107,7 @@ for l in sys.stdin:
     elif "democap-board" in m["package_id"] and t.get("kind")==["test"] \
             and t.get("name") in ("gpio_trigger", "v4l2_node", "usb_gadget"):
         print("test", m["executable"])') \
-    || { say "FAILED: the aarch64 build (cargo test --workspace --target $target --no-run)"; exit 1; }
+    || { say "FAILED: the aarch64 build (cargo test ${aarch64_test_build[*]} --no-run)"; exit 1; }
 democap_bin=$(awk '$1 == "bin" { print $2 }' <<<"$built")
 kernel_tests=$(awk '$1 == "test" { print $2 }' <<<"$built")
 [ -n "$democap_bin" ] || { say "FAILED: the aarch64 democap binary was not built"; exit 1; }

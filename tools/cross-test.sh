@@ -26,10 +26,7 @@ rustup target list --installed | grep -qx aarch64-unknown-linux-gnu \
     || rustup target add aarch64-unknown-linux-gnu
 tools/setup.sh
 
-export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
-# The v4l crate's bindgen reads the aarch64 kernel headers (linux-libc-dev-arm64-cross, with
-# gcc-aarch64-linux-gnu), not the host's.
-export BINDGEN_EXTRA_CLANG_ARGS_aarch64_unknown_linux_gnu="--sysroot=/usr/aarch64-linux-gnu"
+. tools/aarch64-build.sh
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu"
 # These spawn target/aarch64-.../democap as a child process: through binfmt_misc where it is
 # registered, so on such machines they would run under emulation with timing they were not
@@ -70,5 +67,5 @@ if [ $quick = 1 ]; then
     export DEMOCAP_ZERO_ALLOC_SETS=30
 fi
 echo "== [$SECONDS s] aarch64: build and test under qemu-aarch64$([ $quick = 1 ] && echo ' (--quick)')"
-cargo test --locked --no-fail-fast --workspace --target aarch64-unknown-linux-gnu -- "${skip[@]}"
+cargo test "${aarch64_test_build[@]}" --no-fail-fast -- "${skip[@]}"
 echo "== [$SECONDS s] tools/cross-test.sh passed"
