@@ -14,9 +14,6 @@ import pathlib
 from dataclasses import dataclass
 
 import numpy as np
-import torch
-
-from . import render
 
 MARKERS = 53
 JOINTS = 19
@@ -185,17 +182,27 @@ class Dataset:
             valid[b, :len(c)] = True
         return points, valid, truths
 
-    def render_samples(self, idx, rng=None, aug=None, drop_cameras=None):
-        """(views [B, 2, 160, 160], truth normalized [B, 72, 3], scale [B, 3], offset [B, 3], truth mm)."""
+    def render_samples(self, idx, rng=None, aug=None, drop_cameras=None, device=None):
+        """(views [B, 2, 160, 160], truth normalized [B, 72, 3], scale [B, 3], offset [B, 3], truth mm).
+
+        The clouds are drawn and augmented on the CPU; T_N and the rendering run on `device`
+        (default the CPU, where they equal the firmware bit for bit; on a GPU the training's
+        batches are rendered there, where the CPU would hold the GPU back).
+        """
+        # torch only here: the file checks and the packing (pack.py) start without it.
+        import torch
+
+        from . import render
+
         points, valid, truth = self.clouds(idx, rng, aug, drop_cameras)
         if not valid.any(axis=1).all():
             bad = [int(idx[b]) for b in np.flatnonzero(~valid.any(axis=1))]
             raise DataError(f"{self.dir}: samples {bad[:5]} have an empty raw cloud")
-        pts = torch.from_numpy(points)
-        val = torch.from_numpy(valid)
+        pts = torch.from_numpy(points).to(device)
+        val = torch.from_numpy(valid).to(device)
         scale, offset = render.normalization(pts, val)
         views = render.render_views(render.normalize(pts, scale, offset), val)
-        t = torch.from_numpy(truth)
+        t = torch.from_numpy(truth).to(device)
         return views, render.normalize(t, scale, offset), scale, offset, t
 
 
@@ -213,6 +220,11 @@ def _rotation(rng, aug: Augment):
     ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
     rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
     return (ry @ rx @ rz).astype(np.float32)
+
+
+def val_indices(n: int, k: int) -> np.ndarray:
+    """The fixed validation subset train.py scores: k of n samples, sorted (seeded, not random)."""
+    return np.sort(np.random.default_rng(12345).choice(n, size=min(k, n), replace=False))
 
 
 def camera_drops(n: int, cameras: int, seed: int = 0):

@@ -38,7 +38,7 @@ def normalization(points_mm: torch.Tensor, valid: torch.Tensor):
     counts = valid.sum(dim=1)
     if bool((counts == 0).any()):
         raise ValueError("cannot normalize an empty cloud")
-    big = torch.tensor(float("inf"), dtype=torch.float32)
+    big = torch.tensor(float("inf"), dtype=torch.float32, device=points_mm.device)
     mask = valid.unsqueeze(-1)
     lo = torch.where(mask, points_mm, big).amin(dim=1)
     hi = torch.where(mask, points_mm, -big).amax(dim=1)

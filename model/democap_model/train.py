@@ -22,7 +22,7 @@ import time
 import numpy as np
 import torch
 
-from .data import Augment, DataError, Dataset
+from .data import Augment, DataError, Dataset, val_indices
 from .losses import js_loss, wing_loss
 from .net import JOINTS, MARKERS, NetConfig, build, count_macs
 
@@ -45,10 +45,10 @@ def validate(net, ds: Dataset, idx: np.ndarray, batch: int, device):
     ks = keypoint_slice(cfg)
     errs = []
     for s in range(0, len(idx), batch):
-        views, _, scale, offset, truth_mm = ds.render_samples(idx[s:s + batch])
-        out = net(views.to(device))
-        e = errors_mm(out["keypoints"].cpu(), truth_mm[:, ks], scale, offset)
-        errs.append(e.numpy())
+        views, _, scale, offset, truth_mm = ds.render_samples(idx[s:s + batch], device=device)
+        out = net(views)
+        e = errors_mm(out["keypoints"], truth_mm[:, ks], scale, offset)
+        errs.append(e.cpu().numpy())
     net.train()
     e = np.concatenate(errs)
     joints = e[:, -JOINTS:][:, [j for j in range(JOINTS) if j not in (14, 18)]]
@@ -118,6 +118,8 @@ def main(argv=None):
     cfg = NetConfig(width=args.width, stages=args.stages, markers=not args.pose_only, views=args.views,
                     arch=args.arch)
     torch.manual_seed(args.seed)
+    if device.type == "cuda":
+        torch.backends.cudnn.benchmark = True   # fixed input shapes: pick the fastest kernels once
     net = build(cfg).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.steps,
@@ -144,7 +146,7 @@ def main(argv=None):
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(state["torch_rng"])
+        torch.set_rng_state(state["torch_rng"].cpu())  # loaded onto `device` with the rest
         step, best, wall_before = state["step"], state["best"], state.get("wall_s", 0.0)
         print(f"train: resuming {latest} at step {step}", file=sys.stderr)
     elif args.init is not None:
@@ -160,8 +162,7 @@ def main(argv=None):
         print(f"train: starting from the weights of {args.init} (its step {state['step']})",
               file=sys.stderr)
     params, macs = count_macs(cfg)
-    val_idx = np.sort(np.random.default_rng(12345).choice(len(val), size=min(args.val_samples, len(val)),
-                                                          replace=False))
+    val_idx = val_indices(len(val), args.val_samples)
     log = open(out / "train.log", "a")
     started = time.time()
 
@@ -189,10 +190,10 @@ def main(argv=None):
     acc = {"loss": 0.0, "wing": 0.0, "js": 0.0, "n": 0}
     while step < args.steps:
         idx = rng.integers(len(train), size=args.batch)
-        views, truth, _, _, _ = train.render_samples(idx, rng, aug)
-        truth = truth[:, ks].to(device)
+        views, truth, _, _, _ = train.render_samples(idx, rng, aug, device=device)
+        truth = truth[:, ks]
         present = torch.isfinite(truth).all(-1)
-        outp = net(views.to(device))
+        outp = net(views)
         lw = wing_loss(outp["keypoints"], torch.nan_to_num(truth), present)
         lj = (js_loss(outp["logp"], truth, present) if outp["logp"] is not None
               else torch.zeros((), device=device))

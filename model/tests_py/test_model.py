@@ -481,5 +481,111 @@ class Widen(unittest.TestCase):
             wide = MarkersToPose(NetConfig(width=12))
             wide.load_state_dict(state["model"])
 
+
+class Pack(unittest.TestCase):
+    def test_a_packed_split_unpacks_to_the_same_samples(self):
+        from democap_model import pack
+        with tempfile.TemporaryDirectory() as t:
+            d = write_split(t, n=10)
+            m = np.load(d / "markers_mm.npy")
+            m[3, 7] = np.nan                      # a marker without truth stays without
+            m[4, 0] = [-3276.0, 3276.0, 0.04]     # the ends of the range
+            np.save(d / "markers_mm.npy", m)
+            f = pathlib.Path(t) / "p" / "train.dcpack"
+            self.assertEqual(pack.main(["pack", "--split", str(d), "--out", str(f)]), 0)
+            out = pathlib.Path(t) / "u"
+            self.assertEqual(pack.main(["unpack", "--file", str(f), "--out", str(out)]), 0)
+            a, b = Dataset(d), Dataset(out)
+            self.assertEqual(b.split, "train")
+            self.assertEqual(len(b), 10)
+            np.testing.assert_array_equal(a.offsets, b.offsets)
+            np.testing.assert_array_equal(a.masks, b.masks)
+            for name in ("points", "markers", "joints"):
+                x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+                np.testing.assert_array_equal(np.isnan(x), np.isnan(y))
+                self.assertLessEqual(float(np.nanmax(np.abs(x - y))), 0.05 + 1e-3, name)
+            self.assertTrue(np.isnan(b.markers[3, 7]).all())
+            # Moved by 0.05 mm at most (0.02 fine pixels here), the clouds render to views that
+            # differ only at the discs' edges: about 1 of a disc's 314 fine pixels (0.3 %).
+            va, _, _, _, _ = a.render_samples(np.arange(10))
+            vb, _, _, _, _ = b.render_samples(np.arange(10))
+            self.assertLess(float((va - vb).abs().mean()), 1e-2 * float(va.mean()))
+
+    def test_the_val_subset_is_the_one_training_scores(self):
+        from democap_model import pack
+        from democap_model.data import val_indices
+        with tempfile.TemporaryDirectory() as t:
+            d = write_split(t, n=12, split="val", seed=2)
+            f = pathlib.Path(t) / "val5.dcpack"
+            self.assertEqual(pack.main(["pack", "--split", str(d), "--out", str(f), "--val-subset", "5"]), 0)
+            out = pathlib.Path(t) / "u"
+            self.assertEqual(pack.main(["unpack", "--file", str(f), "--out", str(out)]), 0)
+            full, sub = Dataset(d), Dataset(out)
+            idx = val_indices(12, 5)
+            self.assertEqual(len(sub), 5)
+            np.testing.assert_array_equal(val_indices(5, 5), np.arange(5))
+            for i, j in enumerate(idx):
+                np.testing.assert_allclose(sub.joints[i], full.joints[j], atol=0.051)
+                self.assertEqual(sub.offsets[i + 1] - sub.offsets[i], full.offsets[j + 1] - full.offsets[j])
+            # A train split has no val subset.
+            tr = write_split(t, split="train")
+            self.assertEqual(pack.main(["pack", "--split", str(tr), "--out", str(f), "--val-subset", "5"]), 65)
+
+    def test_bad_input_is_refused_by_name(self):
+        from democap_model import pack
+        from democap_model.data import DataError
+        with tempfile.TemporaryDirectory() as t:
+            d = write_split(t)
+            p = np.load(d / "cloud_points_mm.npy")
+            p[2, 1] = 4000.0
+            np.save(d / "cloud_points_mm.npy", p)
+            f = pathlib.Path(t) / "x.dcpack"
+            with self.assertRaisesRegex(DataError, "cloud_points_mm.npy: a coordinate of 4000"):
+                pack.pack(d, f)
+            self.assertFalse(f.exists())
+            f.write_bytes(b"not xz")
+            with self.assertRaisesRegex(DataError, "not a democap pack"):
+                pack.unpack(f, pathlib.Path(t) / "u")
+            self.assertEqual(pack.main(["unpack", "--file", str(pathlib.Path(t) / "none"), "--out", t]), 65)
+            self.assertEqual(pack.main(["unpack", "--file", str(f), "--file", str(f), "--out", t]), 64)
+
+    def test_the_device_script_trains_from_the_packs_and_returns_the_run(self):
+        import os
+        import subprocess
+        from democap_model import pack
+        with tempfile.TemporaryDirectory() as t:
+            tp = pathlib.Path(t)
+            packed = tp / "packed"
+            pack.pack(write_split(t, split="train"), packed / "train.dcpack")
+            pack.pack(write_split(t, split="val", seed=1), packed / "val512.dcpack", val_subset=512)
+            outdir = tp / "OUT"
+            outdir.mkdir()
+            run = tp / "runs" / "gpu-smoke"
+            env = os.environ | {"PACKED": str(packed), "DATA_DIR": str(tp / "data"), "OUT": str(outdir),
+                                "DEVICE": "cpu", "PYTHON": sys.executable, "PROBE_STEPS": "3"}
+            # --steps auto: a timed run of PROBE_STEPS first, then the steps that fit the minutes.
+            cmd = [str(ROOT / "tools" / "gpu-train.sh"), "run", "0.35", "--out", str(run), "--width", "8",
+                   "--steps", "auto", "--batch", "2", "--val-every", "50", "--threads", "1"]
+            r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+            self.assertEqual(r.returncode, 0, r.stdout + r.stderr)
+            back = outdir / "gpu-smoke"
+            self.assertEqual(sorted(x.name for x in back.iterdir()),
+                             ["best.pt", "gpu-train.log", "latest.pt", "run.json", "train.log"])
+            log = (back / "gpu-train.log").read_text()
+            self.assertIn("train.py exited 0", log)
+            steps = int(log.split("; --steps ")[1].split()[0])
+            self.assertGreaterEqual(steps, 3)
+            state = torch.load(back / "latest.pt", weights_only=False)
+            self.assertEqual(state["args"]["steps"], steps)
+            self.assertGreaterEqual(state["step"], 1)   # all of them unless the minutes ran out
+            self.assertLessEqual(state["step"], steps)
+            # A failed training says so in its exit status, and still returns its log.
+            r = subprocess.run(cmd[:3] + ["--out", str(tp / "runs" / "bad"), "--width", "0"], env=env,
+                               capture_output=True, text=True, timeout=300)
+            self.assertNotEqual(r.returncode, 0)
+            self.assertTrue((outdir / "bad" / "gpu-train.log").is_file())
+            self.assertEqual(subprocess.run(cmd[:2] + ["x"], env=env, capture_output=True).returncode, 64)
+
+
 if __name__ == "__main__":
     unittest.main()
