@@ -75,10 +75,10 @@ run)
     data=${DATA_DIR:-/tmp/democap-datasets}
     log=$(mktemp)
     rc=0
+    start=$SECONDS
     {
         command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
         (cd model && "$PY" -c 'import torch; print("torch", torch.__version__, "cuda", torch.cuda.is_available())') || exit 69
-        start=$SECONDS
         # (set -e does not reach into this group: it is the left side of `||` below.)
         (cd model && "$PY" -m democap_model.pack unpack --file "$PACKED/train.dcpack" --out "$data/train" \
             --file "$PACKED/val512.dcpack" --out "$data/val512") || exit 65
