@@ -89,6 +89,9 @@ run)
         for a in "$@"; do
             case "$a" in model/*) args+=("${a#model/}") ;; *) args+=("$a") ;; esac
         done
+        # train.py on the unpacked splits, scoring the val subset they hold.
+        train_py=("$PY" -m democap_model.train --train "$data/train" --val "$data/val512"
+            --val-samples 512 --device "${DEVICE:-cuda}")
         # --steps auto: time PROBE_STEPS steps of the same run first (startup and a validation
         # included, so the rate is an underestimate), then take the steps that fit 90 % of
         # what is left of MINUTES, so that the one-cycle schedule ends inside the call.
@@ -97,21 +100,20 @@ run)
                 probe=$(mktemp -d)
                 probe_args=("${args[@]}")
                 probe_args[i]=${PROBE_STEPS:-200}
-                (cd model && "$PY" -m democap_model.train --train "$data/train" --val "$data/val512" \
-                    --val-samples 512 --device "${DEVICE:-cuda}" "${probe_args[@]}" --out "$probe" \
+                (cd model && "${train_py[@]}" "${probe_args[@]}" --out "$probe" \
                     --val-every "${PROBE_STEPS:-200}" --checkpoint-every 1000000) > "$probe/log" 2>&1 \
                     || { cat "$probe/log"; echo "gpu-train: the timing run failed"; exit 70; }
-                args[i]=$("$PY" -c 'import json, sys
+                read -r steps probe_s < <("$PY" -c 'import json, sys
 r = json.load(open(sys.argv[1])); left = float(sys.argv[2]) * 60 - float(sys.argv[3])
-print(max(int(sys.argv[4]), int(0.9 * left * r["step"] / r["wall_s"])))' \
+print(max(int(sys.argv[4]), int(0.9 * left * r["step"] / r["wall_s"])), round(r["wall_s"], 1))' \
                     "$probe/run.json" "$minutes" "$((SECONDS - start))" "${PROBE_STEPS:-200}")
-                echo "gpu-train: ${PROBE_STEPS:-200} steps took $("$PY" -c 'import json, sys; print(round(json.load(open(sys.argv[1]))["wall_s"], 1))' "$probe/run.json") s; --steps ${args[i]}"
+                args[i]=$steps
+                echo "gpu-train: ${PROBE_STEPS:-200} steps took $probe_s s; --steps $steps"
                 rm -rf "$probe"
             fi
         done
         set +e
-        (cd model && PYTHONUNBUFFERED=1 "$PY" -m democap_model.train --train "$data/train" \
-            --val "$data/val512" --val-samples 512 --device "${DEVICE:-cuda}" \
+        (cd model && PYTHONUNBUFFERED=1 "${train_py[@]}" \
             --max-minutes "$(awk -v m="$minutes" -v s="$((SECONDS - start))" 'BEGIN { r = m - s / 60; print (r > 0.01 ? r : 0.01) }')" "${args[@]}")
         rc=$?
         set -e
