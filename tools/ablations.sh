@@ -53,6 +53,7 @@ variants=(
     "one-view|--views 1"
     "no-augment|--no-augment"
     "oml|--arch oml"
+    "batchnorm|--norm"
 )
 tuning=(
     "js-weight-3|--js-weight 3"

@@ -28,7 +28,7 @@ import torch
 
 from . import split_views
 from .data import Dataset, DataError
-from .net import Exported, MarkersToPose, NetConfig, build
+from .net import Exported, MarkersToPose, NetConfig, build, fold_batchnorm
 from .render import VIEW_SIZE
 
 INPUT = "views"
@@ -133,6 +133,7 @@ def main(argv=None):
         if not isinstance(net, MarkersToPose):
             raise DataError(f"{args.checkpoint}: the {net.cfg.arch} baseline is for the ablation table, "
                             "not exported for the box")
+        net = fold_batchnorm(net)   # a --norm network exports as the same Conv + ReLU chain
         ds = Dataset(args.calibration)
         if ds.split != "train":
             raise DataError(f"{args.calibration}: calibration must use the train split, not {ds.split}")

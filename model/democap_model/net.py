@@ -43,6 +43,9 @@ class NetConfig:
     views: int = 2           # 1: front view only
     stem_width: int = 16
     arch: str = "staged"     # "staged": the DeMoCap network; "oml": the direct-regression baseline
+    norm: bool = False       # BatchNorm after every Conv + ReLU convolution while training; folded
+                             # into the convolutions at export (`fold_batchnorm`), so the exported
+                             # graph is the same plain Conv + ReLU chain
 
     def to_dict(self):
         return asdict(self)
@@ -53,21 +56,24 @@ class NetConfig:
         return NetConfig(**d)
 
 
-def conv(cin, cout, k=3, stride=1, dilation=1, relu=True):
+def conv(cin, cout, k=3, stride=1, dilation=1, relu=True, norm=False):
+    """Conv (+ BatchNorm when `norm`) (+ ReLU); the heatmap heads (relu=False) are never normalized."""
     pad = dilation * (k // 2)
     layers = [nn.Conv2d(cin, cout, k, stride=stride, padding=pad, dilation=dilation)]
     if relu:
+        if norm:
+            layers.append(nn.BatchNorm2d(cout))
         layers.append(nn.ReLU(inplace=False))
     return layers
 
 
 class Stage(nn.Sequential):
-    def __init__(self, cin, width, cout, dilations):
+    def __init__(self, cin, width, cout, dilations, norm=False):
         layers = []
         if cin != width:
-            layers += conv(cin, width, k=1)
+            layers += conv(cin, width, k=1, norm=norm)
         for d in dilations:
-            layers += conv(width, width, dilation=d)
+            layers += conv(width, width, dilation=d, norm=norm)
         layers += conv(width, cout, k=1, relu=False)
         super().__init__(*layers)
 
@@ -77,23 +83,23 @@ class Body(nn.Module):
 
     def __init__(self, cfg: NetConfig):
         super().__init__()
-        w, s = cfg.width, cfg.stem_width
+        w, s, n = cfg.width, cfg.stem_width, cfg.norm
         self.cfg = cfg
         self.stem = nn.Sequential(
-            *conv(1, s, stride=2),           # 80 x 80
-            *conv(s, w, stride=2),           # 40 x 40
-            *conv(w, w, dilation=1),
-            *conv(w, w, dilation=2),
+            *conv(1, s, stride=2, norm=n),           # 80 x 80
+            *conv(s, w, stride=2, norm=n),           # 40 x 40
+            *conv(w, w, dilation=1, norm=n),
+            *conv(w, w, dilation=2, norm=n),
         )
         self.marker_stages = nn.ModuleList()
         if cfg.markers:
             for k in range(cfg.stages):
                 cin = w if k == 0 else w + MARKERS
-                self.marker_stages.append(Stage(cin, w, MARKERS, (4, 8) if k == 0 else (2, 4)))
+                self.marker_stages.append(Stage(cin, w, MARKERS, (4, 8) if k == 0 else (2, 4), n))
         self.joint_stages = nn.ModuleList()
         for k in range(cfg.stages):
             cin = w + (MARKERS if cfg.markers else 0) + (JOINTS if k > 0 else 0)
-            self.joint_stages.append(Stage(cin, w, JOINTS, (2, 4) if cfg.markers else (4, 8)))
+            self.joint_stages.append(Stage(cin, w, JOINTS, (2, 4) if cfg.markers else (4, 8), n))
 
     def forward(self, x):
         f = self.stem(x)
@@ -194,6 +200,26 @@ class DirectRegression(nn.Module):
         f = self.trunk(views[:, :v].reshape(b * v, 1, VIEW_SIZE, VIEW_SIZE)).reshape(b, -1)
         keypoints = self.head(f).reshape(b, KEYPOINTS, 3) + 0.5
         return {"keypoints": keypoints, "confidence": None, "logp": None}
+
+
+def fold_batchnorm(net: nn.Module) -> nn.Module:
+    """An eval-mode network with every Conv -> BatchNorm pair folded into one Conv (the
+    running statistics and the affine terms moved into its weight and bias) and the BatchNorm
+    replaced by an identity; a network without BatchNorm is returned as it is. The result
+    computes what the eval-mode network computes, within float rounding."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+    net = net.eval()
+    for module in net.modules():
+        if not isinstance(module, nn.Sequential):
+            continue
+        for i in range(len(module) - 1):
+            c, b = module[i], module[i + 1]
+            if isinstance(c, nn.Conv2d) and isinstance(b, nn.BatchNorm2d):
+                module[i] = fuse_conv_bn_eval(c, b)
+                module[i + 1] = nn.Identity()
+    if any(isinstance(m, nn.BatchNorm2d) for m in net.modules()):
+        raise ValueError("a BatchNorm not after a convolution: cannot fold it")
+    return net
 
 
 def build(cfg: NetConfig) -> nn.Module:

@@ -82,6 +82,8 @@ def main(argv=None):
                     help="probability of a left-right mirrored sample (augmentation; 0: off)")
     ap.add_argument("--arch", default="staged", choices=("staged", "oml"),
                     help="staged: the DeMoCap network; oml: the direct-regression baseline (wing loss only)")
+    ap.add_argument("--norm", action="store_true",
+                    help="BatchNorm after every Conv + ReLU while training (folded away at export)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: all cores)")
     ap.add_argument("--device", default="auto", help="auto, cpu or cuda")
@@ -115,8 +117,11 @@ def main(argv=None):
     if args.arch == "oml" and args.pose_only:
         print("train: the direct-regression baseline has no pose-only form", file=sys.stderr)
         return 64
+    if args.arch == "oml" and args.norm:
+        print("train: --norm is for the staged network", file=sys.stderr)
+        return 64
     cfg = NetConfig(width=args.width, stages=args.stages, markers=not args.pose_only, views=args.views,
-                    arch=args.arch)
+                    arch=args.arch, norm=args.norm)
     torch.manual_seed(args.seed)
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True   # fixed input shapes: pick the fastest kernels once

@@ -51,6 +51,8 @@ def widen(old: nn.Module, width: int, seed: int = 0) -> MarkersToPose:
     cfg_old = old.cfg
     if cfg_old.arch != "staged":
         raise ValueError(f"only the staged network can be widened (this one is {cfg_old.arch!r})")
+    if cfg_old.norm:
+        raise ValueError("a BatchNorm network cannot be widened (only the plain Conv + ReLU chain)")
     w0 = cfg_old.width
     if width <= w0:
         raise ValueError(f"--width {width} must be more than the trained network's {w0}")

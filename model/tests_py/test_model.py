@@ -423,6 +423,48 @@ class Training(unittest.TestCase):
             self.assertEqual(export.main(common + ["--calibration-samples", "0"]), 64)
             self.assertFalse(out.exists())
 
+    def test_a_batchnorm_network_trains_and_exports_as_the_plain_chain(self):
+        from democap_model import export, train
+        from democap_model.net import fold_batchnorm
+        import onnx
+        import onnxruntime as ort
+        with tempfile.TemporaryDirectory() as t:
+            tr = write_split(t, split="train")
+            va = write_split(t, split="val", seed=1)
+            out = pathlib.Path(t) / "bn"
+            self.assertEqual(train.main(["--train", str(tr), "--val", str(va), "--out", str(out),
+                                         "--width", "8", "--steps", "4", "--batch", "2", "--val-every", "4",
+                                         "--val-samples", "4", "--threads", "1", "--norm"]), 0)
+            state = torch.load(out / "best.pt", weights_only=False)
+            self.assertTrue(state["config"]["norm"])
+            # Training moved the running statistics: folding them is not a no-op.
+            means = [v for k, v in state["model"].items() if k.endswith("running_mean")]
+            self.assertEqual(len(means), 15)   # every Conv + ReLU: 4 in the stem, 2 + 3 + 3 + 3 in the stages
+            self.assertGreater(max(float(m.abs().max()) for m in means), 1e-3)
+            net = export.load_checkpoint(out / "best.pt")
+            views = torch.from_numpy(Dataset(va).render_samples(np.arange(3))[0].numpy())
+            with torch.no_grad():
+                before = net(views)["keypoints"].numpy()
+                after = fold_batchnorm(net)(views)["keypoints"].numpy()
+            np.testing.assert_allclose(after, before, atol=1e-5)
+            self.assertFalse(any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules()))
+            # Exported: the same op set as the plain network, and the checkpoint's outputs.
+            self.assertEqual(export.main(["--checkpoint", str(out / "best.pt"), "--out", str(out),
+                                          "--calibration", str(tr), "--calibration-samples", "4"]), 0)
+            ops = {n.op_type for n in onnx.load(str(out / "democap-fp32.onnx")).graph.node}
+            self.assertNotIn("BatchNormalization", ops)
+            self.assertIn("Conv", ops)
+            sess = ort.InferenceSession(str(out / "democap-fp32.onnx"), providers=["CPUExecutionProvider"])
+            kp, _ = sess.run(None, {"views": views[0].numpy().reshape(2, 1, 160, 160)})
+            np.testing.assert_allclose(kp, before[0], atol=1e-5)
+            # A BatchNorm network is not widened (widen.py knows only the plain chain).
+            from democap_model import widen
+            self.assertEqual(widen.main(["--checkpoint", str(out / "best.pt"), "--width", "12",
+                                         "--out", str(out / "w.pt")]), 64)
+            # The baseline has no --norm form.
+            self.assertEqual(train.main(["--train", str(tr), "--val", str(va), "--out", str(pathlib.Path(t) / "o"),
+                                         "--steps", "1", "--threads", "1", "--arch", "oml", "--norm"]), 64)
+
     def test_the_exported_graph_equals_the_training_graph(self):
         torch.manual_seed(0)
         net = MarkersToPose(NetConfig(width=8)).eval()
@@ -480,6 +522,49 @@ class Widen(unittest.TestCase):
             self.assertEqual(state["step"], 7)
             wide = MarkersToPose(NetConfig(width=12))
             wide.load_state_dict(state["model"])
+
+
+class Renorm(unittest.TestCase):
+    def test_batchnorm_added_to_a_trained_network_keeps_its_outputs_and_trains(self):
+        from democap_model import renorm, train
+        from democap_model.net import fold_batchnorm
+        with tempfile.TemporaryDirectory() as t:
+            tr = write_split(t, split="train")
+            va = write_split(t, split="val", seed=1)
+            plain, out = pathlib.Path(t) / "plain", pathlib.Path(t) / "bn" / "init.pt"
+            common = ["--train", str(tr), "--val", str(va), "--width", "8", "--batch", "2",
+                      "--val-every", "2", "--val-samples", "4", "--threads", "1"]
+            self.assertEqual(train.main(common + ["--out", str(plain), "--steps", "2"]), 0)
+            self.assertEqual(renorm.main(["--checkpoint", str(plain / "latest.pt"), "--train", str(tr),
+                                          "--out", str(out), "--samples", "8"]), 0)
+            state = torch.load(str(out), weights_only=False)
+            self.assertEqual(NetConfig.from_dict(state["config"]), NetConfig(width=8, norm=True))
+            from democap_model.export import load_checkpoint
+            old, new = load_checkpoint(plain / "latest.pt"), load_checkpoint(out)
+            views = Dataset(va).render_samples(np.arange(4))[0]
+            with torch.no_grad():
+                a, b = old(views), new(views)
+                folded = fold_batchnorm(new)(views)
+            for key in ("keypoints", "confidence"):
+                np.testing.assert_allclose(b[key].numpy(), a[key].numpy(), atol=1e-5, err_msg=key)
+                np.testing.assert_allclose(folded[key].numpy(), a[key].numpy(), atol=1e-5, err_msg=key)
+            # The statistics are the convolutions' own, not the identity's defaults.
+            means = [v for k, v in state["model"].items() if k.endswith("running_mean")]
+            self.assertGreater(max(float(m.abs().max()) for m in means), 1e-4)
+            # It starts a --norm run; a plain run refuses it (another network).
+            self.assertEqual(train.main(common + ["--out", str(pathlib.Path(t) / "r"), "--steps", "2",
+                                                  "--norm", "--init", str(out)]), 0)
+            self.assertEqual(train.main(common + ["--out", str(pathlib.Path(t) / "s"), "--steps", "2",
+                                                  "--init", str(out)]), 65)
+            # Bad input, by name: a network that has BatchNorm already, a split that is not train,
+            # no samples.
+            self.assertEqual(renorm.main(["--checkpoint", str(out), "--train", str(tr),
+                                          "--out", str(pathlib.Path(t) / "x.pt")]), 64)
+            self.assertEqual(renorm.main(["--checkpoint", str(plain / "latest.pt"), "--train", str(va),
+                                          "--out", str(pathlib.Path(t) / "x.pt")]), 65)
+            self.assertEqual(renorm.main(["--checkpoint", str(plain / "latest.pt"), "--train", str(tr),
+                                          "--out", str(pathlib.Path(t) / "x.pt"), "--samples", "0"]), 64)
+            self.assertFalse((pathlib.Path(t) / "x.pt").exists())
 
 
 class Pack(unittest.TestCase):
