@@ -43,7 +43,7 @@ class NetConfig:
     views: int = 2           # 1: front view only
     stem_width: int = 16
     arch: str = "staged"     # "staged": the DeMoCap network; "oml": the direct-regression baseline
-    norm: bool = False       # BatchNorm after every Conv + ReLU convolution while training; folded
+    norm: bool = False       # BatchNorm between each Conv and its ReLU while training; folded
                              # into the convolutions at export (`fold_batchnorm`), so the exported
                              # graph is the same plain Conv + ReLU chain
 
@@ -203,10 +203,10 @@ class DirectRegression(nn.Module):
 
 
 def fold_batchnorm(net: nn.Module) -> nn.Module:
-    """An eval-mode network with every Conv -> BatchNorm pair folded into one Conv (the
-    running statistics and the affine terms moved into its weight and bias) and the BatchNorm
-    replaced by an identity; a network without BatchNorm is returned as it is. The result
-    computes what the eval-mode network computes, within float rounding."""
+    """`net`, in eval mode and changed in place: every Conv -> BatchNorm pair folded into one
+    Conv (the running statistics and the affine terms moved into its weight and bias) and the
+    BatchNorm replaced by an identity; a network without BatchNorm is returned as it is. The
+    result computes what the eval-mode network computed, within float rounding."""
     from torch.nn.utils.fusion import fuse_conv_bn_eval
     net = net.eval()
     for module in net.modules():

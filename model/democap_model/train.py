@@ -83,7 +83,7 @@ def main(argv=None):
     ap.add_argument("--arch", default="staged", choices=("staged", "oml"),
                     help="staged: the DeMoCap network; oml: the direct-regression baseline (wing loss only)")
     ap.add_argument("--norm", action="store_true",
-                    help="BatchNorm after every Conv + ReLU while training (folded away at export)")
+                    help="BatchNorm between each Conv and its ReLU while training (folded into the convolutions at export)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: all cores)")
     ap.add_argument("--device", default="auto", help="auto, cpu or cuda")
