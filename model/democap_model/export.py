@@ -96,6 +96,11 @@ def sha256(path: pathlib.Path) -> str:
 
 def load_checkpoint(path: pathlib.Path) -> torch.nn.Module:
     """Any democap checkpoint's network (the staged one or the baseline), in eval mode."""
+    return load_checkpoint_state(path)[0]
+
+
+def load_checkpoint_state(path: pathlib.Path) -> tuple[torch.nn.Module, dict]:
+    """`load_checkpoint`'s network and the checkpoint it came from (step, args, ...)."""
     if not path.is_file():
         raise DataError(f"{path}: no such checkpoint")
     state = torch.load(str(path), map_location="cpu", weights_only=False)
@@ -106,7 +111,7 @@ def load_checkpoint(path: pathlib.Path) -> torch.nn.Module:
     except (TypeError, ValueError) as e:
         raise DataError(f"{path}: unknown network {state['config']}: {e}") from None
     net.load_state_dict(state["model"])
-    return net.eval()
+    return net.eval(), state
 
 
 def main(argv=None):

@@ -32,8 +32,8 @@ from .net import MarkersToPose, build
 
 @torch.no_grad()
 def add_batchnorm(old: nn.Module, views: torch.Tensor) -> MarkersToPose:
-    """`old` (a plain staged network) with a BatchNorm after every Conv + ReLU convolution,
-    set from `views` [N, 2, 160, 160] so that the eval-mode network computes what `old` does."""
+    """`old` (a plain staged network) with a BatchNorm between each Conv and its ReLU, set
+    from `views` [N, 2, 160, 160] so that the eval-mode network computes what `old` does."""
     cfg = old.cfg
     if cfg.arch != "staged":
         raise ValueError(f"only the staged network takes BatchNorm (this one is {cfg.arch!r})")
@@ -86,11 +86,11 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=512, help="training samples the statistics are taken over")
     ap.add_argument("--seed", type=int, default=0, help="which training samples")
     args = ap.parse_args(argv)
-    from .export import load_checkpoint
+    from .export import load_checkpoint_state
     try:
         if args.samples < 1:
             raise ValueError(f"--samples must be at least 1, got {args.samples}")
-        old = load_checkpoint(args.checkpoint)
+        old, state = load_checkpoint_state(args.checkpoint)
         ds = Dataset(args.train)
         if ds.split != "train":
             raise DataError(f"{args.train}: the statistics come from the train split, not {ds.split}")
@@ -104,7 +104,6 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"renorm: {args.checkpoint}: {e}", file=sys.stderr)
         return 64
-    state = torch.load(str(args.checkpoint), map_location="cpu", weights_only=False)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"config": new.cfg.to_dict(), "model": new.state_dict(), "step": state.get("step", 0),
                 "renormed_from": str(args.checkpoint), "statistics_samples": len(idx)}, str(args.out))
