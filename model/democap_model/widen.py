@@ -29,7 +29,7 @@ import sys
 import torch
 from torch import nn
 
-from .net import MarkersToPose, NetConfig, build
+from .net import MarkersToPose, build
 
 
 def _kinds(body: nn.Module) -> list[tuple[str, str]]:
@@ -89,12 +89,13 @@ def main(argv=None) -> int:
     if not args.checkpoint.is_file():
         print(f"widen: {args.checkpoint}: no such checkpoint", file=sys.stderr)
         return 66
-    state = torch.load(str(args.checkpoint), map_location="cpu", weights_only=False)
-    if "config" not in state or "model" not in state:
-        print(f"widen: {args.checkpoint} is not a training checkpoint (no config or model)", file=sys.stderr)
+    from .data import DataError
+    from .export import load_checkpoint_state
+    try:
+        old, state = load_checkpoint_state(args.checkpoint)
+    except DataError as e:
+        print(f"widen: {e}", file=sys.stderr)
         return 65
-    old = build(NetConfig.from_dict(state["config"]))
-    old.load_state_dict(state["model"])
     try:
         new = widen(old, args.width, args.seed)
     except ValueError as e:
