@@ -13,6 +13,11 @@ shipped model (model/README.md): for the first, 99.99 over MinMax on 200 and on 
 (int8 - fp32 MPJPE 0.8 mm against 7.0 and 2.2); for the fourth-stage model, 99.9999 over
 99.9, 99.99, 99.999 and MinMax (0.35 mm on every 8th val sample, against 4.2, 1.1, 0.6 and
 0.6).
+
+Before quantizing, every Conv gets its own copy of its weight and bias (`unshare_conv_constants`):
+the body runs once per view with shared weights, and onnxruntime rounds a shared bias to int32
+once, at the first view's scales, so the back view read its biases at the wrong scale (found in
+session 15; every int8 model shipped before had it). `check_int8_biases` asserts the result.
 """
 
 from __future__ import annotations
@@ -69,18 +74,72 @@ class _Reader:
         self.i = 0
 
 
+def unshare_conv_constants(model) -> int:
+    """Give every Conv its own weight and bias initializers (changes `model` in place; returns
+    how many were copied). The exported graph calls the body once per view with the same
+    weights, and onnxruntime's quantizer quantizes a shared bias once, to int32 in units of
+    the first caller's input scale times the weight scale; the second view's QLinearConv then
+    reads it with its own, different input scale, so its bias comes out scaled by the ratio of
+    the two. On the session 9 plain network the biases were up to 53 int32 steps off (its
+    re-export without the fault scored within 0.2 mm of it); on the BatchNorm network, whose
+    folded biases are large, 3,858 steps and 63 mm of val MPJPE (int8 153.1 -> 90.5 mm on
+    every 8th val sample; its back view's heatmaps came out +0.15 too high on average)."""
+    from onnx import numpy_helper
+    inits = {i.name: i for i in model.graph.initializer}
+    seen: set[str] = set()
+    copied = 0
+    for n in model.graph.node:
+        if n.op_type != "Conv":
+            continue
+        for k in range(1, len(n.input)):
+            name = n.input[k]
+            if name not in inits:
+                continue
+            if name in seen:
+                fresh = f"{name}.{n.name}"
+                model.graph.initializer.append(numpy_helper.from_array(
+                    numpy_helper.to_array(inits[name]), fresh))
+                n.input[k] = fresh
+                copied += 1
+            seen.add(n.input[k])
+    return copied
+
+
+def check_int8_biases(fp32_model, int8_model) -> float:
+    """The worst difference, in int32 steps, between each QLinearConv's bias and its float
+    Conv's bias in units of that node's own input scale times weight scale; over 1 means a
+    bias is read at the wrong scale."""
+    from onnx import numpy_helper
+    f_init = {i.name: numpy_helper.to_array(i) for i in fp32_model.graph.initializer}
+    q_init = {i.name: numpy_helper.to_array(i) for i in int8_model.graph.initializer}
+    f_bias = {n.name: f_init[n.input[2]] for n in fp32_model.graph.node
+              if n.op_type == "Conv" and len(n.input) > 2 and n.input[2] in f_init}
+    worst = 0.0
+    for n in int8_model.graph.node:
+        if n.op_type != "QLinearConv" or len(n.input) < 9:
+            continue
+        conv = n.name.removesuffix("_quant")
+        if conv not in f_bias:
+            raise RuntimeError(f"QLinearConv {n.name}: no float Conv {conv} with a bias")
+        step = float(q_init[n.input[1]]) * float(q_init[n.input[4]])
+        want = np.round(f_bias[conv].astype(np.float64) / step)
+        worst = max(worst, float(np.abs(q_init[n.input[8]].astype(np.float64) - want).max()))
+    return worst
+
+
 def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray,
                   percentile: float = CALIBRATION_PERCENTILE):
-    from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType,
-                                          quantize_static)
+    import onnx
     if len(calibration_views) == 0:
         raise DataError("no calibration views: the int8 model needs training frames")
-    quantize_static(str(fp32), str(out), _Reader(calibration_views),
-                    quant_format=QuantFormat.QOperator, per_channel=False,
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                    op_types_to_quantize=["Conv", "Relu"], calibrate_method=CalibrationMethod.Percentile,
-                    extra_options={"CalibPercentile": percentile})
-    import onnx
+    source = onnx.load(str(fp32))
+    unshare_conv_constants(source)
+    unshared = out.with_name(out.stem + ".unshared.onnx")
+    onnx.save(source, str(unshared))
+    try:
+        _quantize(unshared, out, calibration_views, percentile)
+    finally:
+        unshared.unlink(missing_ok=True)
     model = onnx.load(str(out))
     bad = sorted({n.op_type for n in model.graph.node if n.domain not in ("", "ai.onnx")})
     if bad:
@@ -88,6 +147,20 @@ def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.n
     convs = [n for n in model.graph.node if n.op_type == "Conv"]
     if convs:
         raise RuntimeError(f"{out}: {len(convs)} convolution(s) left in float")
+    worst = check_int8_biases(source, model)
+    if worst > 1.0:
+        raise RuntimeError(f"{out}: a convolution's int32 bias is {worst:.0f} steps from its float "
+                           "bias at that node's own scales")
+
+
+def _quantize(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray, percentile: float):
+    from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType,
+                                          quantize_static)
+    quantize_static(str(fp32), str(out), _Reader(calibration_views),
+                    quant_format=QuantFormat.QOperator, per_channel=False,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                    op_types_to_quantize=["Conv", "Relu"], calibrate_method=CalibrationMethod.Percentile,
+                    extra_options={"CalibPercentile": percentile})
 
 
 def sha256(path: pathlib.Path) -> str:

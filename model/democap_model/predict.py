@@ -30,14 +30,69 @@ from .data import DataError, Dataset, camera_drops
 from .net import JOINTS, MARKERS
 
 
+def exact_int8(model):
+    """`model` (an int8 QOperator graph, changed in place) with each QLinearConv written as
+    DequantizeLinear -> Conv -> QuantizeLinear on the same integer weights, bias and scales.
+
+    onnxruntime's own QLinearConv is not exact on x86 CPUs without VNNI (this project's
+    machines): its u8 x s8 kernel adds two products in int16 (VPMADDUBSW) and saturates, which
+    moved every fixture of the BatchNorm network by ~3e-3 against tract, which computes the
+    int32 sums exactly. The float Conv here computes the same integer sums (small integers
+    times the scales; float32 rounding only decides values at a rounding tie), so this graph
+    scores what tract runs on the box. Returns how many convolutions were rewritten."""
+    from onnx import helper, numpy_helper
+    inits = {i.name: i for i in model.graph.initializer}
+
+    def arr(name):
+        if name not in inits:
+            raise DataError(f"{name}: a QLinearConv input that is not a constant")
+        return numpy_helper.to_array(inits[name])
+
+    nodes, rewritten = [], 0
+    for n in model.graph.node:
+        if n.op_type != "QLinearConv":
+            nodes.append(n)
+            continue
+        x, xs, xz, w, ws, wz, ys, yz = n.input[:8]
+        tag = n.name or n.output[0]
+        wf = ((arr(w).astype(np.float64) - arr(wz).astype(np.float64)) * arr(ws).astype(np.float64))
+        model.graph.initializer.append(numpy_helper.from_array(wf.astype(np.float32), f"{tag}.w_exact"))
+        conv_in = [f"{tag}.x_exact", f"{tag}.w_exact"]
+        if len(n.input) > 8 and n.input[8]:
+            bf = arr(n.input[8]).astype(np.float64) * float(arr(xs)) * float(arr(ws))
+            model.graph.initializer.append(numpy_helper.from_array(bf.astype(np.float32), f"{tag}.b_exact"))
+            conv_in.append(f"{tag}.b_exact")
+        nodes.append(helper.make_node("DequantizeLinear", [x, xs, xz], [f"{tag}.x_exact"], name=f"{tag}.dq"))
+        conv = helper.make_node("Conv", conv_in, [f"{tag}.y_exact"], name=f"{tag}.conv")
+        conv.attribute.extend(n.attribute)
+        nodes.append(conv)
+        nodes.append(helper.make_node("QuantizeLinear", [f"{tag}.y_exact", ys, yz], [n.output[0]], name=f"{tag}.q"))
+        rewritten += 1
+    del model.graph.node[:]
+    model.graph.node.extend(nodes)
+    if rewritten:      # the integer weights and biases that only the QLinearConvs read
+        used = {i for n in model.graph.node for i in n.input} | {o.name for o in model.graph.output}
+        keep = [i for i in model.graph.initializer if i.name in used]
+        del model.graph.initializer[:]
+        model.graph.initializer.extend(keep)
+    return rewritten
+
+
 def session(path: pathlib.Path, threads: int = 1):
+    """An onnxruntime session on an exported model; an int8 model runs as `exact_int8` makes it."""
+    import onnx
     import onnxruntime as ort
     if not path.is_file():
         raise DataError(f"{path}: no such model")
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    model = onnx.load(str(path))
+    if exact_int8(model):
+        # No graph fusions: they would fold DequantizeLinear -> Conv -> QuantizeLinear back into
+        # the saturating QLinearConv.
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    return ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
 
 
 class OnnxRunner:

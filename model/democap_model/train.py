@@ -93,6 +93,9 @@ def main(argv=None):
     ap.add_argument("--init", type=pathlib.Path, default=None,
                     help="start from this checkpoint's weights (same network), with a new optimizer "
                          "and schedule: a longer run that builds on a finished one")
+    ap.add_argument("--qat", type=pathlib.Path, default=None,
+                    help="quantization-aware fine-tuning: an int8 model exported from the starting "
+                         "network, whose activation scales the simulated rounding uses (quant.py)")
     ap.add_argument("--max-minutes", type=float, default=0.0,
                     help="stop (with a checkpoint) after this much wall time in this process")
     args = ap.parse_args(argv)
@@ -119,6 +122,10 @@ def main(argv=None):
         return 64
     if args.arch == "oml" and args.norm:
         print("train: --norm is for the staged network", file=sys.stderr)
+        return 64
+    if args.qat is not None and (args.norm or args.arch != "staged"):
+        print("train: --qat fine-tunes the plain staged network (quant plain folds a --norm one)",
+              file=sys.stderr)
         return 64
     cfg = NetConfig(width=args.width, stages=args.stages, markers=not args.pose_only, views=args.views,
                     arch=args.arch, norm=args.norm)
@@ -166,6 +173,13 @@ def main(argv=None):
         net.load_state_dict(state["model"])
         print(f"train: starting from the weights of {args.init} (its step {state['step']})",
               file=sys.stderr)
+    if args.qat is not None:
+        from .quant import QuantError, attach, read_qparams
+        try:
+            attach(net, read_qparams(args.qat))
+        except QuantError as e:
+            print(f"train: --qat {e}", file=sys.stderr)
+            return 65
     params, macs = count_macs(cfg)
     val_idx = val_indices(len(val), args.val_samples)
     log = open(out / "train.log", "a")

@@ -148,12 +148,15 @@ fn int8_matches_onnxruntime_on_the_fixtures() {
     let a = compare("democap-int8.onnx", "democap-int8", usize::MAX);
     let n = a.keypoints.len();
     assert!(n >= 20, "{n} fixtures");
-    // Integer GEMMs agree exactly, but tract requantizes with a fixed-point multiplier and
-    // onnxruntime in float: a value near a rounding tie can land one step apart. Most fixtures
-    // then agree to ~1e-4 (~0.2 mm). A step in an early layer moves every keypoint of that
-    // fixture a little, most where the heatmap is flat (low confidence): the shipped model
-    // has one such fixture of 24, worst 2.9e-3 on a keypoint of confidence 0.05. So: every
-    // fixture within 5e-3 (normalized; ~11 mm), and at most 2 of them beyond 1e-3 (~2 mm).
+    // The int8 fixtures are onnxruntime's outputs of the graph as `predict.exact_int8`
+    // rewrites it (float convolutions on the same integers): onnxruntime's own x86
+    // QLinearConv saturates without VNNI and was 2-7e-3 off tract on every fixture. The
+    // integer sums then agree, but tract requantizes with a fixed-point multiplier and the
+    // reference in float: a value near a rounding tie can land one step apart. A step in an
+    // early layer moves every keypoint of that fixture a little, most where the heatmap is flat
+    // (low confidence): the shipped model has 8 fixtures of 24 within 3e-6 and the rest within
+    // 9.9e-4. So: every fixture within 5e-3 (normalized; ~11 mm), and at most 2 of them beyond
+    // 1e-3 (~2 mm).
     let (kp, cf) = (a.worst_keypoint(), a.worst_confidence());
     assert!(
         kp <= 5e-3,

@@ -477,6 +477,48 @@ class Training(unittest.TestCase):
         np.testing.assert_allclose(a["confidence"][0].numpy(), conf.numpy(), atol=1e-6)
         self.assertEqual(tuple(kp.shape), (72, 3))
 
+    def test_each_views_int8_bias_is_at_its_own_scale(self):
+        # The body runs once per view with shared weights; quantized as exported, the back
+        # view's QLinearConvs read the bias that was rounded at the front view's input scale.
+        from democap_model import export
+        import onnx
+        import onnxruntime as ort
+        torch.manual_seed(1)
+        net = MarkersToPose(NetConfig(width=8)).eval()
+        with torch.no_grad():
+            for m in net.modules():
+                if isinstance(m, torch.nn.Conv2d):
+                    m.bias.add_(0.3)     # folded BatchNorm shifts: biases that matter
+        gen = torch.Generator().manual_seed(2)
+        views = torch.rand(6, 2, 1, 160, 160, generator=gen)
+        views = views * (torch.rand(6, 2, 1, 160, 160, generator=gen) > 0.96)
+        views[:, 1] *= 0.6           # the back view's values differ: its own activation scales
+        cal, probe = views[:4].numpy(), views[4:].numpy()
+        with tempfile.TemporaryDirectory() as t:
+            fp32, shared, fixed = (pathlib.Path(t) / n for n in ("f.onnx", "shared.onnx", "fixed.onnx"))
+            export.export_fp32(net, fp32)
+            export._quantize(fp32, shared, cal, 99.9999)           # as onnxruntime does it
+            export.quantize_int8(fp32, fixed, cal)                 # as the export does it
+            source = onnx.load(str(fp32))
+            self.assertGreater(export.check_int8_biases(source, onnx.load(str(shared))), 1.0)
+            self.assertEqual(export.unshare_conv_constants(source), 2 * 19)   # the back view's convs
+            self.assertLessEqual(export.check_int8_biases(source, onnx.load(str(fixed))), 1.0)  # ties
+
+            def run(p):
+                s = ort.InferenceSession(str(p), providers=["CPUExecutionProvider"])
+                return np.stack([s.run(None, {"views": v})[0] for v in probe])
+            ref = run(fp32)
+            # The fix moves the int8 outputs toward fp32.
+            self.assertLess(np.abs(run(fixed) - ref).mean(), np.abs(run(shared) - ref).mean())
+            # And a tampered bias is caught by the export's check.
+            bad = onnx.load(str(fixed))
+            q = next(n for n in bad.graph.node if n.op_type == "QLinearConv")
+            b = next(i for i in bad.graph.initializer if i.name == q.input[8])
+            arr = onnx.numpy_helper.to_array(b).copy()
+            arr[0] += 5
+            b.CopyFrom(onnx.numpy_helper.from_array(arr, b.name))
+            self.assertEqual(export.check_int8_biases(source, bad), 5.0)
+
 
 
 class Widen(unittest.TestCase):
@@ -522,6 +564,127 @@ class Widen(unittest.TestCase):
             self.assertEqual(state["step"], 7)
             wide = MarkersToPose(NetConfig(width=12))
             wide.load_state_dict(state["model"])
+
+
+class Quant(unittest.TestCase):
+    def test_the_int8_simulation_computes_what_onnxruntime_int8_computes(self):
+        from democap_model import export, quant
+        import onnx
+        import onnxruntime as ort
+        torch.manual_seed(3)
+        bn = MarkersToPose(NetConfig(width=8, norm=True))
+        with torch.no_grad():   # running statistics a trained network would have
+            for m in bn.modules():
+                if isinstance(m, torch.nn.BatchNorm2d):
+                    m.running_mean.uniform_(-0.2, 0.2)
+                    m.running_var.uniform_(0.5, 2.0)
+                    m.bias.uniform_(-0.3, 0.3)
+        bn.eval()
+        gen = torch.Generator().manual_seed(4)
+        views = torch.rand(8, 2, 160, 160, generator=gen) * (torch.rand(8, 2, 160, 160, generator=gen) > 0.96)
+        views[:, 1] *= 0.7
+        plain = quant.to_plain(bn)
+        self.assertFalse(plain.cfg.norm)
+        with torch.no_grad():
+            np.testing.assert_allclose(plain(views)["keypoints"].numpy(), bn(views)["keypoints"].numpy(),
+                                       atol=1e-5)
+        with tempfile.TemporaryDirectory() as t:
+            fp32, int8 = pathlib.Path(t) / "f.onnx", pathlib.Path(t) / "q.onnx"
+            export.export_fp32(plain, fp32)
+            export.quantize_int8(fp32, int8, views[:5].numpy().reshape(-1, 2, 1, 160, 160))
+            params = quant.read_qparams(int8)
+            self.assertEqual(len(params), 19)
+            self.assertTrue(all(len(p["x_scale"]) == 2 for p in params))
+            probe = views[5:6]
+            quant.attach(plain, params)
+            # Each convolution, both views, against exact integer arithmetic on the int8 graph's
+            # own quantized input to it: sum((x - x_zero) * w_q) + bias_q, rescaled, rounded, clamped
+            # (what tract computes; onnxruntime's x86 kernel without VNNI saturates u8 x s8 pair
+            # sums, which is why it is not the reference here).
+            model = onnx.load(str(int8))
+            inits = {i.name: onnx.numpy_helper.to_array(i) for i in model.graph.initializer}
+            qconvs = [n for n in model.graph.node if n.op_type == "QLinearConv"]
+            for n in qconvs:
+                model.graph.output.append(onnx.helper.make_empty_tensor_value_info(n.input[0]))
+                model.graph.output.append(onnx.helper.make_empty_tensor_value_info(n.output[0]))
+            sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+            outs = dict(zip([o.name for o in sess.get_outputs()],
+                            sess.run(None, {"views": probe.numpy().reshape(2, 1, 160, 160)})))
+            checked = 0
+            for (path, _), p in zip(quant.conv_relus(plain).items(), params):
+                conv = plain.get_submodule(path)
+                nodes = [n for n in qconvs if quant._CONV_NAME.match(n.name)["stem"] == p["name"]]
+                self.assertEqual(len(nodes), 2, p["name"])
+                xs, exact = [], []
+                for n in nodes:
+                    c = {k: float(inits[n.input[i]]) for k, i in (("xs", 1), ("xz", 2), ("ws", 4), ("ys", 6), ("yz", 7))}
+                    xq = torch.from_numpy(outs[n.input[0]].astype(np.float64) - c["xz"])
+                    w = torch.from_numpy(inits[n.input[3]].astype(np.float64))
+                    acc = torch.nn.functional.conv2d(xq, w, torch.from_numpy(inits[n.input[8]].astype(np.float64)),
+                                                     stride=conv.stride, padding=conv.padding, dilation=conv.dilation)
+                    q = torch.clamp(torch.round(acc * (c["xs"] * c["ws"] / c["ys"])) + c["yz"], 0, 255)
+                    exact.append(((q - c["yz"]) * c["ys"]).float())
+                    xs.append((xq * c["xs"]).float())
+                with torch.no_grad():
+                    sim = conv(torch.cat(xs))
+                steps = torch.tensor([float(inits[n.input[6]]) for n in nodes]).view(2, 1, 1, 1)
+                diff = ((sim - torch.cat(exact)).abs() / steps)
+                self.assertLess(float(diff.mean()), 0.01, p["name"])
+                self.assertGreater(float((diff < 1.01).float().mean()), 0.999, p["name"])
+                checked += 1
+            self.assertEqual(checked, 19)
+            # predict's int8 session (exact_int8) scores what the simulation computes, where
+            # onnxruntime's own QLinearConv, saturating here, does not.
+            from democap_model import predict
+            raw = ort.InferenceSession(str(int8), providers=["CPUExecutionProvider"])
+            exact = predict.session(int8)
+            feed = {"views": probe.numpy().reshape(2, 1, 160, 160)}
+            with torch.no_grad():
+                sim_z = plain(probe)["keypoints"][0].numpy()
+            raw_gap = np.abs(raw.run(None, feed)[0] - sim_z).max()
+            exact_gap = np.abs(exact.run(None, feed)[0] - sim_z).max()
+            self.assertLess(exact_gap, 0.1 * raw_gap, (exact_gap, raw_gap))
+            self.assertEqual(predict.exact_int8(onnx.load(str(int8))), 38)
+            self.assertEqual(predict.exact_int8(onnx.load(str(fp32))), 0)
+            # The state_dict is still the plain network's, and gradients reach the weights.
+            MarkersToPose(NetConfig(width=8)).load_state_dict(plain.state_dict())
+            plain(probe)["keypoints"].sum().backward()
+            self.assertGreater(float(plain.body.stem[0].weight.grad.abs().max()), 0.0)
+            # Another network, or the BatchNorm one, is refused by name.
+            with self.assertRaisesRegex(quant.QuantError, "another network"):
+                quant.attach(MarkersToPose(NetConfig(width=12)), params)
+            with self.assertRaisesRegex(quant.QuantError, "BatchNorm"):
+                quant.attach(MarkersToPose(NetConfig(width=8, norm=True)), params)
+            with self.assertRaisesRegex(quant.QuantError, "no such"):
+                quant.read_qparams(pathlib.Path(t) / "none.onnx")
+
+    def test_quantization_aware_fine_tuning_trains_and_exports(self):
+        from democap_model import export, quant, train
+        with tempfile.TemporaryDirectory() as t:
+            tr = write_split(t, split="train")
+            va = write_split(t, split="val", seed=1)
+            torch.manual_seed(0)
+            bn = MarkersToPose(NetConfig(width=8, norm=True))
+            ckpt = pathlib.Path(t) / "bn.pt"
+            torch.save({"config": bn.cfg.to_dict(), "model": bn.state_dict(), "step": 3}, str(ckpt))
+            init = pathlib.Path(t) / "qat" / "init.pt"
+            self.assertEqual(quant.main(["plain", "--checkpoint", str(ckpt), "--out", str(init)]), 0)
+            cal = pathlib.Path(t) / "cal"
+            self.assertEqual(export.main(["--checkpoint", str(init), "--out", str(cal), "--calibration", str(tr),
+                                          "--calibration-samples", "4"]), 0)
+            run = pathlib.Path(t) / "qat"
+            common = ["--train", str(tr), "--val", str(va), "--out", str(run), "--width", "8", "--steps", "2",
+                      "--batch", "2", "--val-every", "2", "--val-samples", "4", "--threads", "1",
+                      "--init", str(init)]
+            self.assertEqual(train.main(common + ["--qat", str(cal / "democap-int8.onnx"), "--norm"]), 64)
+            self.assertEqual(train.main(common + ["--qat", str(pathlib.Path(t) / "none.onnx")]), 65)
+            self.assertEqual(train.main(common + ["--qat", str(cal / "democap-int8.onnx")]), 0)
+            state = torch.load(run / "best.pt", weights_only=False)
+            before = torch.load(init, weights_only=False)["model"]
+            self.assertTrue(any(not torch.equal(state["model"][k], before[k]) for k in before))
+            self.assertEqual(export.main(["--checkpoint", str(run / "best.pt"), "--out", str(run),
+                                          "--calibration", str(tr), "--calibration-samples", "4"]), 0)
+            self.assertTrue((run / "democap-int8.onnx").is_file())
 
 
 class Renorm(unittest.TestCase):

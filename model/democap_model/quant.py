@@ -1,0 +1,221 @@
+"""The int8 graph's rounding, simulated in PyTorch, for quantization-aware fine-tuning (`train
+--qat`).
+
+Why: the BatchNorm network (`--norm`, folded at export; runs/bn-stage2) is 2.7 mm better than
+the shipped plain network in fp32 on val/8 (84.8 against 87.5 mm) but loses 5.6 mm in int8
+(90.5), where the plain network loses under 1 mm. Its pre-activations sit around zero, where
+ReLU turns each layer's input rounding into a bias that grows layer by layer, and the
+heatmaps' mean is the depth read-out (zMean). Fine-tuning with the rounding in the forward pass
+lets the network learn around it.
+
+What is simulated is what onnxruntime's QOperator quantizer emits and tract runs (export.py):
+per QLinearConv, the uint8 input at its scale and zero point, int8 per-tensor symmetric weights
+(scale max|w| / 127, recomputed from the current weights, as the quantizer computes it), the
+bias rounded to int32 in steps of each view's input scale times the weight scale, and the
+uint8 output at its scale and zero point, after the ReLU where the ReLU is fused. The
+activation scales and zero points are read from an int8 model quantized from the
+starting network (the calibration's ranges), one set per view branch (the exported graph calls
+the body once per view and calibrates each call). Rounding passes gradients straight through
+inside the range and none where it clips. Not simulated: onnxruntime's own u8 x s8 pair
+saturation on x86 CPUs without VNNI (its AVX2/AVX-512 kernel sums two products in int16; on
+the shipped models a few pixels of the first layer; tract computes those exactly).
+
+    python -m democap_model.quant plain --checkpoint runs/bn-stage2/best.pt --out runs/qat/init.pt
+    python -m democap_model.export --checkpoint runs/qat/init.pt --out runs/qat/calibration \
+        --calibration ../target/datasets/train
+    python -m democap_model.train ... --init runs/qat/init.pt \
+        --qat runs/qat/calibration/democap-int8.onnx
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import pathlib
+import re
+import sys
+
+import torch
+from torch import nn
+
+from .net import MarkersToPose, build, fold_batchnorm
+
+
+class QuantError(ValueError):
+    pass
+
+
+def fake_quant(x: torch.Tensor, scale, zero, qmin: float, qmax: float) -> torch.Tensor:
+    """`x` rounded to the grid (q - zero) * scale, q in [qmin, qmax]; the gradient passes
+    straight through inside the range and is zero where it clips."""
+    lo, hi = (qmin - zero) * scale, (qmax - zero) * scale
+    inside = torch.maximum(torch.minimum(x, hi), lo)
+    q = torch.clamp(torch.round(x / scale) + zero, qmin, qmax)
+    return inside + ((q - zero) * scale - inside).detach()
+
+
+class QConv2d(nn.Conv2d):
+    """A Conv2d (the same parameters and state_dict) computing what its QLinearConv computes.
+    The batch interleaves the views (front, back, front, back, ...), as MarkersToPose.forward
+    lays them out; each view takes its own branch's scales."""
+
+    def setup(self, params: dict, relu: bool):
+        # Plain tensors, not buffers: the state_dict stays the plain network's.
+        def t(k):
+            return torch.tensor(params[k], dtype=torch.float32).view(1, -1, 1, 1, 1)
+        self.q = {k: t(k) for k in ("x_scale", "x_zero", "y_scale", "y_zero")}
+        self.branches = len(params["x_scale"])
+        self.relu = relu
+
+    def _per_view(self, t: torch.Tensor, scale: torch.Tensor, zero: torch.Tensor):
+        v = self.branches
+        if t.shape[0] % v:
+            raise QuantError(f"a batch of {t.shape[0]} views is not whole groups of {v}")
+        s = t.reshape(t.shape[0] // v, v, *t.shape[1:])
+        return fake_quant(s, scale.to(t.device), zero.to(t.device), 0.0, 255.0).reshape(t.shape)
+
+    def forward(self, x):
+        xq = self._per_view(x, self.q["x_scale"], self.q["x_zero"])
+        w_scale = self.weight.detach().abs().amax().clamp(min=1e-12) / 127.0
+        wq = fake_quant(self.weight, w_scale, 0.0, -127.0, 127.0)
+        y = self._conv_forward(xq, wq, None)
+        # The int32 bias, in steps of each view's input scale times the weight scale (coarse
+        # where a layer's input is dead and its calibrated scale falls back to 1).
+        steps = self.q["x_scale"].to(x.device).view(-1, 1) * w_scale
+        bias = self.bias.unsqueeze(0)
+        bq = bias + (torch.round(bias / steps) * steps - bias).detach()
+        v = self.branches
+        y = (y.reshape(y.shape[0] // v, v, *y.shape[1:]) + bq.view(1, v, -1, 1, 1)).reshape(y.shape)
+        if self.relu:
+            y = torch.relu(y)
+        return self._per_view(y, self.q["y_scale"], self.q["y_zero"])
+
+
+_CONV_NAME = re.compile(r"^(?P<stem>.*?)(?P<branch>_\d+)?/Conv_quant$")
+
+
+def read_qparams(int8_path: pathlib.Path) -> list[dict]:
+    """Per convolution of one view's body, in graph order: its weight shape and its
+    QLinearConvs' input and output scales and zero points, one entry per view branch (front
+    first). The exporter names a module's second call with a "_1" suffix; the names come from
+    the network that was exported (a folded BatchNorm network counts its Sequentials differently
+    from the plain one), so `attach` matches convolutions to modules by order and weight shape."""
+    import onnx
+    from onnx import numpy_helper
+    if not int8_path.is_file():
+        raise QuantError(f"{int8_path}: no such int8 model")
+    try:
+        m = onnx.load(str(int8_path))
+    except Exception as e:    # onnx raises its own DecodeError and friends
+        raise QuantError(f"{int8_path}: not an ONNX model ({e})") from None
+    init = {i.name: numpy_helper.to_array(i) for i in m.graph.initializer}
+    by_stem: dict[str, dict] = {}
+    for n in m.graph.node:
+        if n.op_type != "QLinearConv":
+            continue
+        hit = _CONV_NAME.match(n.name)
+        if hit is None:
+            raise QuantError(f"{int8_path}: QLinearConv {n.name!r} is not named after a Conv")
+        branch = int(hit["branch"][1:]) if hit["branch"] else 0
+        try:
+            vals = {k: float(init[n.input[i]]) for k, i in
+                    (("x_scale", 1), ("x_zero", 2), ("y_scale", 6), ("y_zero", 7))}
+            shape = tuple(init[n.input[3]].shape)
+        except KeyError as e:
+            raise QuantError(f"{int8_path}: {n.name}: {e} is not a constant") from None
+        entry = by_stem.setdefault(hit["stem"], {"weight_shape": shape, "branches": {}})
+        if entry["weight_shape"] != shape:
+            raise QuantError(f"{int8_path}: {n.name}: weights {shape}, its other call's "
+                             f"{entry['weight_shape']}")
+        entry["branches"][branch] = vals
+    out = []
+    for stem, entry in by_stem.items():
+        got = sorted(entry["branches"])
+        if got != list(range(len(got))):
+            raise QuantError(f"{int8_path}: {stem}: view branches {got}")
+        params = {"name": stem, "weight_shape": entry["weight_shape"]}
+        for k in ("x_scale", "x_zero", "y_scale", "y_zero"):
+            params[k] = [entry["branches"][b][k] for b in got]
+        out.append(params)
+    return out
+
+
+def conv_relus(net: nn.Module) -> dict[str, bool]:
+    """Per Conv2d module path, in registration order (the body's forward order): whether a ReLU
+    follows it (the QLinearConv with the ReLU fused)."""
+    found = {}
+    for name, module in net.named_modules():
+        if not isinstance(module, nn.Sequential):
+            continue
+        kids = list(module)
+        for i, c in enumerate(kids):
+            if isinstance(c, nn.Conv2d):
+                rest = [k for k in kids[i + 1:] if not isinstance(k, (nn.Identity, nn.BatchNorm2d))]
+                found[f"{name}.{i}"] = bool(rest) and isinstance(rest[0], nn.ReLU)
+    return found
+
+
+def attach(net: MarkersToPose, params: list[dict]) -> MarkersToPose:
+    """`net` (a plain staged network, changed in place) with every Conv2d computing its int8
+    counterpart; its state_dict is unchanged."""
+    if not isinstance(net, MarkersToPose):
+        raise QuantError("only the staged network is exported to int8")
+    if net.cfg.norm:
+        raise QuantError("simulate the folded network (quant plain), not the BatchNorm one")
+    relus = conv_relus(net)
+    if len(relus) != len(params):
+        raise QuantError(f"the int8 model is another network: {len(params)} convolutions per "
+                         f"view, the network has {len(relus)}")
+    for (path, relu), p in zip(relus.items(), params):
+        conv = net.get_submodule(path)
+        if tuple(conv.weight.shape) != p["weight_shape"]:
+            raise QuantError(f"the int8 model is another network: {p['name']} has weights "
+                             f"{p['weight_shape']}, {path} {tuple(conv.weight.shape)}")
+        if len(p["x_scale"]) != net.cfg.views:
+            raise QuantError(f"{p['name']}: {len(p['x_scale'])} view branches for a "
+                             f"{net.cfg.views}-view network")
+        conv.__class__ = QConv2d
+        conv.setup(p, relu)
+    return net
+
+
+def to_plain(net: MarkersToPose) -> MarkersToPose:
+    """A plain (norm=False) network computing what `net` computes in eval mode: a BatchNorm
+    network folded, a plain one copied."""
+    net = fold_batchnorm(net)
+    plain = build(dataclasses.replace(net.cfg, norm=False)).eval()
+    pairs = zip((m for m in net.modules() if isinstance(m, nn.Conv2d)),
+                (m for m in plain.modules() if isinstance(m, nn.Conv2d)), strict=True)
+    with torch.no_grad():
+        for a, b in pairs:
+            b.weight.copy_(a.weight)
+            b.bias.copy_(a.bias)
+    return plain
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("plain", help="a checkpoint's network with its BatchNorm folded, for train --init --qat")
+    p.add_argument("--checkpoint", type=pathlib.Path, required=True)
+    p.add_argument("--out", type=pathlib.Path, required=True)
+    args = ap.parse_args(argv)
+    from .data import DataError
+    from .export import load_checkpoint_state
+    try:
+        net, state = load_checkpoint_state(args.checkpoint)
+        if not isinstance(net, MarkersToPose):
+            raise DataError(f"{args.checkpoint}: the {net.cfg.arch} baseline is not exported")
+        plain = to_plain(net)
+    except DataError as e:
+        print(f"quant: {e}", file=sys.stderr)
+        return 65
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"config": plain.cfg.to_dict(), "model": plain.state_dict(), "step": state.get("step", 0),
+                "folded_from": str(args.checkpoint)}, str(args.out))
+    print(f"quant: {args.checkpoint} -> {args.out} (the plain network, BatchNorm folded)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
