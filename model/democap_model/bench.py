@@ -42,7 +42,7 @@ def main(argv=None):
     print("| model | runtime | median (ms) | p90 (ms) | runs |")
     print("|---|---|---:|---:|---:|")
     for p in paths:
-        s = session(p, threads=1)
+        s = session(p, threads=1, exact=False)   # onnxruntime's own int8 kernels: their time
         for v in views[:10]:
             s.run(None, {"views": v})
         times = []

@@ -78,8 +78,9 @@ def exact_int8(model):
     return rewritten
 
 
-def session(path: pathlib.Path, threads: int = 1):
-    """An onnxruntime session on an exported model; an int8 model runs as `exact_int8` makes it."""
+def session(path: pathlib.Path, threads: int = 1, exact: bool = True):
+    """An onnxruntime session on an exported model; an int8 model runs as `exact_int8` makes it
+    (`exact=False`: onnxruntime's own int8 kernels, for timing them)."""
     import onnx
     import onnxruntime as ort
     if not path.is_file():
@@ -88,7 +89,7 @@ def session(path: pathlib.Path, threads: int = 1):
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
     model = onnx.load(str(path))
-    if exact_int8(model):
+    if exact and exact_int8(model):
         # No graph fusions: they would fold DequantizeLinear -> Conv -> QuantizeLinear back into
         # the saturating QLinearConv.
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
