@@ -567,7 +567,7 @@ class Widen(unittest.TestCase):
 
 
 class Quant(unittest.TestCase):
-    def test_the_int8_simulation_computes_what_onnxruntime_int8_computes(self):
+    def test_the_int8_simulation_computes_the_int8_graphs_integer_arithmetic(self):
         from democap_model import export, quant
         import onnx
         import onnxruntime as ort
