@@ -9,12 +9,18 @@
 #   tools/cross-test.sh --quick   # what CI runs: also leaves out five image-level
 #                                 # simulations (below) and counts 30 frame sets, not 1,000,
 #                                 # in the core's allocation proof; about 15 min
+#   tools/cross-test.sh --build-only  # builds the aarch64 tests and runs none: what .ci/run
+#                                 # does with the rest of the hour where the aarch64 build
+#                                 # is not cached yet (cargo keeps each crate it finishes)
 set -euo pipefail
 quick=0
+build_only=0
 case "${1:-}" in
     "") ;;
     --quick) quick=1 ;;
-    *) echo "cross-test: unknown argument '$1' (expected --quick or nothing)" >&2; exit 64 ;;
+    --build-only) build_only=1 ;;
+    *) echo "cross-test: unknown argument '$1' (expected --quick, --build-only or nothing)" >&2
+       exit 64 ;;
 esac
 cd "$(dirname "$0")/.."
 
@@ -65,6 +71,12 @@ if [ $quick = 1 ]; then
     # The core's allocation proof: 1,000 frame sets took 1,129 s under emulation; 30 after
     # the warm-up show an allocation on the aarch64 build as well.
     export DEMOCAP_ZERO_ALLOC_SETS=30
+fi
+if [ $build_only = 1 ]; then
+    echo "== [$SECONDS s] aarch64: build the tests (--build-only)"
+    cargo test "${aarch64_test_build[@]}" --no-run
+    echo "== [$SECONDS s] tools/cross-test.sh --build-only: built"
+    exit 0
 fi
 echo "== [$SECONDS s] aarch64: build and test under qemu-aarch64$([ $quick = 1 ] && echo ' (--quick)')"
 cargo test "${aarch64_test_build[@]}" --no-fail-fast -- "${skip[@]}"
