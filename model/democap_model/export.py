@@ -187,6 +187,15 @@ def load_checkpoint_state(path: pathlib.Path) -> tuple[torch.nn.Module, dict]:
     return net.eval(), state
 
 
+def save_derived(net: torch.nn.Module, state: dict, out: pathlib.Path, **provenance) -> None:
+    """Writes `net`, made from the checkpoint `state` (by widen, renorm or quant plain), as a
+    checkpoint `train --init` starts from: its config and weights, the source's step, and
+    where it came from (`provenance`)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"config": net.cfg.to_dict(), "model": net.state_dict(),
+                "step": state.get("step", 0), **provenance}, str(out))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--checkpoint", type=pathlib.Path, required=True)

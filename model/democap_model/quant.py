@@ -201,7 +201,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=pathlib.Path, required=True)
     args = ap.parse_args(argv)
     from .data import DataError
-    from .export import load_checkpoint_state
+    from .export import load_checkpoint_state, save_derived
     try:
         net, state = load_checkpoint_state(args.checkpoint)
         if not isinstance(net, MarkersToPose):
@@ -210,9 +210,7 @@ def main(argv=None) -> int:
     except DataError as e:
         print(f"quant: {e}", file=sys.stderr)
         return 65
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"config": plain.cfg.to_dict(), "model": plain.state_dict(), "step": state.get("step", 0),
-                "folded_from": str(args.checkpoint)}, str(args.out))
+    save_derived(plain, state, args.out, folded_from=str(args.checkpoint))
     print(f"quant: {args.checkpoint} -> {args.out} (the plain network, BatchNorm folded)")
     return 0
 

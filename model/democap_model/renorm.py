@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=512, help="training samples the statistics are taken over")
     ap.add_argument("--seed", type=int, default=0, help="which training samples")
     args = ap.parse_args(argv)
-    from .export import load_checkpoint_state
+    from .export import load_checkpoint_state, save_derived
     try:
         if args.samples < 1:
             raise ValueError(f"--samples must be at least 1, got {args.samples}")
@@ -104,9 +104,8 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"renorm: {args.checkpoint}: {e}", file=sys.stderr)
         return 64
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"config": new.cfg.to_dict(), "model": new.state_dict(), "step": state.get("step", 0),
-                "renormed_from": str(args.checkpoint), "statistics_samples": len(idx)}, str(args.out))
+    save_derived(new, state, args.out, renormed_from=str(args.checkpoint),
+                 statistics_samples=len(idx))
     print(f"renorm: {args.checkpoint} -> {args.out} (BatchNorm from {len(idx)} training samples)")
     return 0
 

@@ -90,7 +90,7 @@ def main(argv=None) -> int:
         print(f"widen: {args.checkpoint}: no such checkpoint", file=sys.stderr)
         return 66
     from .data import DataError
-    from .export import load_checkpoint_state
+    from .export import load_checkpoint_state, save_derived
     try:
         old, state = load_checkpoint_state(args.checkpoint)
     except DataError as e:
@@ -101,9 +101,7 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"widen: {args.checkpoint}: {e}", file=sys.stderr)
         return 64
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"config": new.cfg.to_dict(), "model": new.state_dict(), "step": state.get("step", 0),
-                "widened_from": str(args.checkpoint)}, str(args.out))
+    save_derived(new, state, args.out, widened_from=str(args.checkpoint))
     print(f"widen: {args.checkpoint} (width {old.cfg.width}) -> {args.out} (width {args.width})")
     return 0
 
