@@ -105,6 +105,68 @@ def unshare_conv_constants(model) -> int:
     return copied
 
 
+def scale_overrides(fp32_model, reference: pathlib.Path) -> dict:
+    """onnxruntime TensorQuantOverrides that give each Conv of `fp32_model` the activation
+    scales and zero points of the reference int8 model's QLinearConv in the same place (layer
+    of the body and view branch): its input, its output, and the output of the ReLU fused into
+    it. For a `--qat` run the reference is the calibration export it was fine-tuned with, so the
+    shipped int8 graph rounds where training rounded, instead of at scales calibrated anew on
+    the fine-tuned network. Layers are matched by order in the body and weight shape, as
+    `quant.attach` matches them (a folded BatchNorm network names its layers differently from
+    the plain one); a tensor given two different scales is refused."""
+    import re
+
+    from onnx import numpy_helper
+
+    from .quant import QuantError, read_qparams
+    try:
+        ref = read_qparams(reference)
+    except QuantError as e:
+        raise DataError(f"{e} (--scales-from)") from None
+    f_init = {i.name: numpy_helper.to_array(i) for i in fp32_model.graph.initializer}
+    conv_name = re.compile(r"^(?P<stem>.*?)(?P<branch>_\d+)?/Conv$")
+    layers: dict[str, dict[int, object]] = {}
+    for n in fp32_model.graph.node:
+        if n.op_type == "Conv":
+            hit = conv_name.match(n.name)
+            if hit is None:
+                raise DataError(f"the export's Conv {n.name!r} is not named after a layer of the body")
+            branch = int(hit["branch"][1:]) if hit["branch"] else 0
+            layers.setdefault(hit["stem"], {})[branch] = n
+    if len(layers) != len(ref):
+        raise DataError(f"{reference}: another network ({len(ref)} convolutions per view, the "
+                        f"export has {len(layers)})")
+    consumers: dict[str, list] = {}
+    for n in fp32_model.graph.node:
+        for t in n.input:
+            consumers.setdefault(t, []).append(n)
+    overrides: dict[str, list[dict]] = {}
+
+    def put(tensor: str, scale: float, zero: float, where: str):
+        val = {"scale": np.array(scale, dtype=np.float32), "zero_point": np.array(zero, dtype=np.uint8)}
+        old = overrides.get(tensor)
+        if old is not None and (old[0]["scale"] != val["scale"] or old[0]["zero_point"] != val["zero_point"]):
+            raise DataError(f"{reference}: {where}: tensor {tensor} would have two scales "
+                            f"({float(old[0]['scale'])} and {float(val['scale'])})")
+        overrides[tensor] = [val]
+
+    for (stem, branches), p in zip(layers.items(), ref):
+        if sorted(branches) != list(range(len(p["x_scale"]))):
+            raise DataError(f"{reference}: another network ({p['name']} has {len(p['x_scale'])} view "
+                            f"branches, the export's {stem} {sorted(branches)})")
+        for b, c in sorted(branches.items()):
+            shape = f_init[c.input[1]].shape if c.input[1] in f_init else None
+            if shape != p["weight_shape"]:
+                raise DataError(f"{reference}: another network ({p['name']} has weights "
+                                f"{p['weight_shape']}, the export's {c.name} {shape})")
+            put(c.input[0], p["x_scale"][b], p["x_zero"][b], p["name"])
+            put(c.output[0], p["y_scale"][b], p["y_zero"][b], p["name"])
+            after = consumers.get(c.output[0], [])
+            if len(after) == 1 and after[0].op_type == "Relu":
+                put(after[0].output[0], p["y_scale"][b], p["y_zero"][b], p["name"])
+    return overrides
+
+
 def check_int8_biases(fp32_model, int8_model) -> float:
     """The worst difference, in int32 steps, between each QLinearConv's bias and its float
     Conv's bias in units of that node's own input scale times weight scale; over 1 means a
@@ -128,16 +190,19 @@ def check_int8_biases(fp32_model, int8_model) -> float:
 
 
 def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray,
-                  percentile: float = CALIBRATION_PERCENTILE):
+                  percentile: float = CALIBRATION_PERCENTILE, scales_from: pathlib.Path | None = None):
+    """`scales_from`: take the activation scales from this int8 model (`scale_overrides`)
+    rather than from the calibration; the calibration frames still run."""
     import onnx
     if len(calibration_views) == 0:
         raise DataError("no calibration views: the int8 model needs training frames")
     source = onnx.load(str(fp32))
+    overrides = scale_overrides(source, scales_from) if scales_from is not None else {}
     unshare_conv_constants(source)
     unshared = out.with_name(out.stem + ".unshared.onnx")
     onnx.save(source, str(unshared))
     try:
-        _quantize(unshared, out, calibration_views, percentile)
+        _quantize(unshared, out, calibration_views, percentile, overrides)
     finally:
         unshared.unlink(missing_ok=True)
     model = onnx.load(str(out))
@@ -153,14 +218,15 @@ def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.n
                            "bias at that node's own scales")
 
 
-def _quantize(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray, percentile: float):
+def _quantize(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray, percentile: float,
+              overrides: dict):
     from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType,
                                           quantize_static)
     quantize_static(str(fp32), str(out), _Reader(calibration_views),
                     quant_format=QuantFormat.QOperator, per_channel=False,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                     op_types_to_quantize=["Conv", "Relu"], calibrate_method=CalibrationMethod.Percentile,
-                    extra_options={"CalibPercentile": percentile})
+                    extra_options={"CalibPercentile": percentile, "TensorQuantOverrides": overrides})
 
 
 def sha256(path: pathlib.Path) -> str:
@@ -206,6 +272,9 @@ def main(argv=None):
     ap.add_argument("--calibration-samples", type=int, default=600)
     ap.add_argument("--calibration-percentile", type=float, default=CALIBRATION_PERCENTILE,
                     help="activation ranges at this percentile of the calibration frames' values")
+    ap.add_argument("--scales-from", type=pathlib.Path,
+                    help="an int8 model of the same network whose activation scales the int8 export "
+                         "keeps (for a --qat run: the calibration model it was fine-tuned with)")
     args = ap.parse_args(argv)
     if args.calibration_samples < 1:
         print(f"export: --calibration-samples must be at least 1, got {args.calibration_samples}",
@@ -231,7 +300,7 @@ def main(argv=None):
         rng = np.random.default_rng(7)
         idx = rng.choice(len(ds), size=min(args.calibration_samples, len(ds)), replace=False)
         views = ds.render_samples(np.sort(idx))[0].numpy().reshape(-1, 2, 1, VIEW_SIZE, VIEW_SIZE)
-        quantize_int8(fp32, int8, views, args.calibration_percentile)
+        quantize_int8(fp32, int8, views, args.calibration_percentile, args.scales_from)
         # The per-view branches, for the two views on two threads (split_views.py).
         branches = split_views.split(fp32) + split_views.split(int8)
         for p in (fp32, int8, *branches):

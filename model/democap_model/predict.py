@@ -31,22 +31,31 @@ from .net import JOINTS, MARKERS
 
 
 def exact_int8(model):
-    """`model` (an int8 QOperator graph, changed in place) with each QLinearConv written as
-    DequantizeLinear -> Conv -> QuantizeLinear on the same integer weights, bias and scales.
+    """`model` (an int8 QOperator graph, changed in place) with each QLinearConv written out in
+    exact integer arithmetic: the input minus its zero point, convolved with the integer weights
+    and the int32 bias as integer-valued floats (exact: every partial sum is bounded below 2^24,
+    checked here per output channel), then rescaled by x_scale * w_scale / y_scale in float64,
+    rounded half to even, offset by the output zero point and clamped to [0, 255], as the ONNX
+    QLinearConv defines it.
 
     onnxruntime's own QLinearConv is not exact on x86 CPUs without VNNI (this project's
     machines): its u8 x s8 kernel adds two products in int16 (VPMADDUBSW) and saturates, which
     moved every fixture of the BatchNorm network by ~3e-3 against tract, which computes the
-    int32 sums exactly. The float Conv here computes the same integer sums (small integers
-    times the scales; float32 rounding only decides values at a rounding tie), so this graph
-    scores what tract runs on the box. Returns how many convolutions were rewritten."""
-    from onnx import helper, numpy_helper
+    int32 sums exactly. (Until session 17 this graph dequantized and ran a float Conv on the
+    scaled values, whose float32 rounding moved outputs that lie near a rounding tie by a step:
+    3 of the 24 fixtures of session 17's model were over 1e-3 from tract that way.) Returns
+    how many convolutions were rewritten."""
+    from onnx import TensorProto, helper, numpy_helper
     inits = {i.name: i for i in model.graph.initializer}
 
     def arr(name):
         if name not in inits:
             raise DataError(f"{name}: a QLinearConv input that is not a constant")
         return numpy_helper.to_array(inits[name])
+
+    def const(name, value, dtype):
+        model.graph.initializer.append(numpy_helper.from_array(np.asarray(value, dtype=dtype), name))
+        return name
 
     nodes, rewritten = [], 0
     for n in model.graph.node:
@@ -55,18 +64,37 @@ def exact_int8(model):
             continue
         x, xs, xz, w, ws, wz, ys, yz = n.input[:8]
         tag = n.name or n.output[0]
-        wf = ((arr(w).astype(np.float64) - arr(wz).astype(np.float64)) * arr(ws).astype(np.float64))
-        model.graph.initializer.append(numpy_helper.from_array(wf.astype(np.float32), f"{tag}.w_exact"))
-        conv_in = [f"{tag}.x_exact", f"{tag}.w_exact"]
-        if len(n.input) > 8 and n.input[8]:
-            bf = arr(n.input[8]).astype(np.float64) * float(arr(xs)) * float(arr(ws))
-            model.graph.initializer.append(numpy_helper.from_array(bf.astype(np.float32), f"{tag}.b_exact"))
-            conv_in.append(f"{tag}.b_exact")
-        nodes.append(helper.make_node("DequantizeLinear", [x, xs, xz], [f"{tag}.x_exact"], name=f"{tag}.dq"))
-        conv = helper.make_node("Conv", conv_in, [f"{tag}.y_exact"], name=f"{tag}.conv")
+        w_int = arr(w).astype(np.float64) - arr(wz).astype(np.float64)
+        bias = (arr(n.input[8]).astype(np.float64) if len(n.input) > 8 and n.input[8]
+                else np.zeros(w_int.shape[0]))
+        x_zero = float(arr(xz))
+        # The largest |partial sum| any input in [0, 255] can give, per output channel.
+        bound = np.abs(w_int).reshape(w_int.shape[0], -1).sum(axis=1) * max(x_zero, 255.0 - x_zero) + np.abs(bias)
+        if float(bound.max()) >= 2.0 ** 24:
+            raise DataError(f"{tag}: integer sums up to {bound.max():.0f} are not exact in float32")
+        scale = float(arr(xs).astype(np.float64)) * float(arr(ws).astype(np.float64)) / float(arr(ys).astype(np.float64))
+        nodes += [
+            helper.make_node("Cast", [x], [f"{tag}.x_float"], to=TensorProto.FLOAT, name=f"{tag}.cast_in"),
+            helper.make_node("Sub", [f"{tag}.x_float", const(f"{tag}.x_zero", x_zero, np.float32)],
+                             [f"{tag}.x_int"], name=f"{tag}.sub_zero"),
+        ]
+        conv = helper.make_node("Conv", [f"{tag}.x_int", const(f"{tag}.w_int", w_int, np.float32),
+                                         const(f"{tag}.b_int", bias, np.float32)],
+                                [f"{tag}.acc"], name=f"{tag}.conv")
         conv.attribute.extend(n.attribute)
-        nodes.append(conv)
-        nodes.append(helper.make_node("QuantizeLinear", [f"{tag}.y_exact", ys, yz], [n.output[0]], name=f"{tag}.q"))
+        nodes += [
+            conv,
+            helper.make_node("Cast", [f"{tag}.acc"], [f"{tag}.acc64"], to=TensorProto.DOUBLE, name=f"{tag}.cast_acc"),
+            helper.make_node("Mul", [f"{tag}.acc64", const(f"{tag}.scale", scale, np.float64)],
+                             [f"{tag}.scaled"], name=f"{tag}.rescale"),
+            helper.make_node("Round", [f"{tag}.scaled"], [f"{tag}.rounded"], name=f"{tag}.round"),
+            helper.make_node("Add", [f"{tag}.rounded", const(f"{tag}.y_zero", float(arr(yz)), np.float64)],
+                             [f"{tag}.offset"], name=f"{tag}.add_zero"),
+            helper.make_node("Clip", [f"{tag}.offset", const(f"{tag}.lo", 0.0, np.float64),
+                                      const(f"{tag}.hi", 255.0, np.float64)],
+                             [f"{tag}.clipped"], name=f"{tag}.clip"),
+            helper.make_node("Cast", [f"{tag}.clipped"], [n.output[0]], to=TensorProto.UINT8, name=f"{tag}.cast_out"),
+        ]
         rewritten += 1
     del model.graph.node[:]
     model.graph.node.extend(nodes)

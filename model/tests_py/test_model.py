@@ -658,6 +658,45 @@ class Quant(unittest.TestCase):
             with self.assertRaisesRegex(quant.QuantError, "no such"):
                 quant.read_qparams(pathlib.Path(t) / "none.onnx")
 
+    def test_an_export_can_keep_the_scales_it_was_fine_tuned_with(self):
+        from democap_model import export, quant
+        from democap_model.net import fold_batchnorm
+        torch.manual_seed(5)
+        bn = MarkersToPose(NetConfig(width=8, norm=True)).eval()
+        plain = quant.to_plain(bn)
+        with torch.no_grad():   # what fine-tuning does to it: other weights, other ranges
+            for m in plain.modules():
+                if isinstance(m, torch.nn.Conv2d):
+                    m.weight.mul_(1.5).add_(0.01 * torch.randn_like(m.weight))
+        gen = torch.Generator().manual_seed(6)
+        views = (torch.rand(4, 2, 1, 160, 160, generator=gen)
+                 * (torch.rand(4, 2, 1, 160, 160, generator=gen) > 0.96)).numpy()
+        with tempfile.TemporaryDirectory() as t:
+            d = pathlib.Path(t)
+            # The reference is the BatchNorm network folded at export, whose layers are named
+            # differently from the plain network's.
+            export.export_fp32(fold_batchnorm(bn), d / "ref.onnx")
+            export.quantize_int8(d / "ref.onnx", d / "ref-int8.onnx", views)
+            export.export_fp32(plain, d / "f.onnx")
+            export.quantize_int8(d / "f.onnx", d / "new-int8.onnx", views)
+            export.quantize_int8(d / "f.onnx", d / "kept-int8.onnx", views, scales_from=d / "ref-int8.onnx")
+            ref, new, kept = (quant.read_qparams(d / f"{k}-int8.onnx") for k in ("ref", "new", "kept"))
+            keys = ("x_scale", "x_zero", "y_scale", "y_zero")
+            self.assertEqual(len(kept), 19)
+            self.assertEqual([[p[k] for k in keys] for p in kept], [[p[k] for k in keys] for p in ref])
+            self.assertNotEqual([p["y_scale"] for p in new], [p["y_scale"] for p in ref])
+            # Its weights are the fine-tuned ones, and its biases at its own scales.
+            import onnx
+            self.assertLessEqual(export.check_int8_biases(onnx.load(str(d / "f.onnx")),
+                                                          onnx.load(str(d / "kept-int8.onnx"))), 1.0)
+            # A reference of another network, or none, is refused by name.
+            export.export_fp32(MarkersToPose(NetConfig(width=12)).eval(), d / "w12.onnx")
+            export.quantize_int8(d / "w12.onnx", d / "w12-int8.onnx", views)
+            with self.assertRaisesRegex(DataError, "another network"):
+                export.quantize_int8(d / "f.onnx", d / "x.onnx", views, scales_from=d / "w12-int8.onnx")
+            with self.assertRaisesRegex(DataError, "no such int8 model"):
+                export.quantize_int8(d / "f.onnx", d / "x.onnx", views, scales_from=d / "none.onnx")
+
     def test_quantization_aware_fine_tuning_trains_and_exports(self):
         from democap_model import export, quant, train
         with tempfile.TemporaryDirectory() as t:
