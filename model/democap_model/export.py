@@ -219,14 +219,14 @@ def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.n
 
 
 def _quantize(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray, percentile: float,
-              overrides: dict):
+              overrides: dict | None = None):
     from onnxruntime.quantization import (CalibrationMethod, QuantFormat, QuantType,
                                           quantize_static)
     quantize_static(str(fp32), str(out), _Reader(calibration_views),
                     quant_format=QuantFormat.QOperator, per_channel=False,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                     op_types_to_quantize=["Conv", "Relu"], calibrate_method=CalibrationMethod.Percentile,
-                    extra_options={"CalibPercentile": percentile, "TensorQuantOverrides": overrides})
+                    extra_options={"CalibPercentile": percentile, "TensorQuantOverrides": overrides or {}})
 
 
 def sha256(path: pathlib.Path) -> str:
