@@ -114,25 +114,15 @@ def scale_overrides(fp32_model, reference: pathlib.Path) -> dict:
     the fine-tuned network. Layers are matched by order in the body and weight shape, as
     `quant.attach` matches them (a folded BatchNorm network names its layers differently from
     the plain one); a tensor given two different scales is refused."""
-    import re
-
     from onnx import numpy_helper
 
-    from .quant import QuantError, read_qparams
+    from .quant import FLOAT_CONV_NAME, QuantError, layer_branches, read_qparams
     try:
         ref = read_qparams(reference)
+        layers = layer_branches(fp32_model.graph.node, "Conv", FLOAT_CONV_NAME, "the export")
     except QuantError as e:
         raise DataError(f"{e} (--scales-from)") from None
     f_init = {i.name: numpy_helper.to_array(i) for i in fp32_model.graph.initializer}
-    conv_name = re.compile(r"^(?P<stem>.*?)(?P<branch>_\d+)?/Conv$")
-    layers: dict[str, dict[int, object]] = {}
-    for n in fp32_model.graph.node:
-        if n.op_type == "Conv":
-            hit = conv_name.match(n.name)
-            if hit is None:
-                raise DataError(f"the export's Conv {n.name!r} is not named after a layer of the body")
-            branch = int(hit["branch"][1:]) if hit["branch"] else 0
-            layers.setdefault(hit["stem"], {})[branch] = n
     if len(layers) != len(ref):
         raise DataError(f"{reference}: another network ({len(ref)} convolutions per view, the "
                         f"export has {len(layers)})")
@@ -197,7 +187,7 @@ def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.n
     if len(calibration_views) == 0:
         raise DataError("no calibration views: the int8 model needs training frames")
     source = onnx.load(str(fp32))
-    overrides = scale_overrides(source, scales_from) if scales_from is not None else {}
+    overrides = scale_overrides(source, scales_from) if scales_from is not None else None
     unshare_conv_constants(source)
     unshared = out.with_name(out.stem + ".unshared.onnx")
     onnx.save(source, str(unshared))

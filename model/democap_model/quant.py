@@ -92,14 +92,32 @@ class QConv2d(nn.Conv2d):
 
 
 _CONV_NAME = re.compile(r"^(?P<stem>.*?)(?P<branch>_\d+)?/Conv_quant$")
+# The same layers in the fp32 graph, before quantizing.
+FLOAT_CONV_NAME = re.compile(r"^(?P<stem>.*?)(?P<branch>_\d+)?/Conv$")
+
+
+def layer_branches(nodes, op_type: str, pattern: re.Pattern, where) -> dict[str, dict[int, object]]:
+    """The `op_type` nodes of an exported graph by layer of the body (in order of first
+    appearance) and view branch: the exporter names a module's second call with a "_1"
+    suffix, which `pattern` (`_CONV_NAME`, `FLOAT_CONV_NAME`) splits off."""
+    layers: dict[str, dict[int, object]] = {}
+    for n in nodes:
+        if n.op_type != op_type:
+            continue
+        hit = pattern.match(n.name)
+        if hit is None:
+            raise QuantError(f"{where}: {op_type} {n.name!r} is not named after a Conv of the body")
+        branch = int(hit["branch"][1:]) if hit["branch"] else 0
+        layers.setdefault(hit["stem"], {})[branch] = n
+    return layers
 
 
 def read_qparams(int8_path: pathlib.Path) -> list[dict]:
     """Per convolution of one view's body, in graph order: its weight shape and its
     QLinearConvs' input and output scales and zero points, one entry per view branch (front
-    first). The exporter names a module's second call with a "_1" suffix; the names come from
-    the network that was exported (a folded BatchNorm network counts its Sequentials differently
-    from the plain one), so `attach` matches convolutions to modules by order and weight shape."""
+    first). The names come from the network that was exported (a folded BatchNorm network
+    counts its Sequentials differently from the plain one), so `attach` matches convolutions to
+    modules by order and weight shape."""
     import onnx
     from onnx import numpy_helper
     if not int8_path.is_file():
@@ -109,33 +127,26 @@ def read_qparams(int8_path: pathlib.Path) -> list[dict]:
     except Exception as e:    # onnx raises its own DecodeError and friends
         raise QuantError(f"{int8_path}: not an ONNX model ({e})") from None
     init = {i.name: numpy_helper.to_array(i) for i in m.graph.initializer}
-    by_stem: dict[str, dict] = {}
-    for n in m.graph.node:
-        if n.op_type != "QLinearConv":
-            continue
-        hit = _CONV_NAME.match(n.name)
-        if hit is None:
-            raise QuantError(f"{int8_path}: QLinearConv {n.name!r} is not named after a Conv")
-        branch = int(hit["branch"][1:]) if hit["branch"] else 0
-        try:
-            vals = {k: float(init[n.input[i]]) for k, i in
-                    (("x_scale", 1), ("x_zero", 2), ("y_scale", 6), ("y_zero", 7))}
-            shape = tuple(init[n.input[3]].shape)
-        except KeyError as e:
-            raise QuantError(f"{int8_path}: {n.name}: {e} is not a constant") from None
-        entry = by_stem.setdefault(hit["stem"], {"weight_shape": shape, "branches": {}})
-        if entry["weight_shape"] != shape:
-            raise QuantError(f"{int8_path}: {n.name}: weights {shape}, its other call's "
-                             f"{entry['weight_shape']}")
-        entry["branches"][branch] = vals
     out = []
-    for stem, entry in by_stem.items():
-        got = sorted(entry["branches"])
+    for stem, branches in layer_branches(m.graph.node, "QLinearConv", _CONV_NAME, int8_path).items():
+        got = sorted(branches)
         if got != list(range(len(got))):
             raise QuantError(f"{int8_path}: {stem}: view branches {got}")
-        params = {"name": stem, "weight_shape": entry["weight_shape"]}
-        for k in ("x_scale", "x_zero", "y_scale", "y_zero"):
-            params[k] = [entry["branches"][b][k] for b in got]
+        params = {"name": stem, "weight_shape": None, **{k: [] for k in ("x_scale", "x_zero", "y_scale", "y_zero")}}
+        for b in got:
+            n = branches[b]
+            try:
+                vals = {k: float(init[n.input[i]]) for k, i in
+                        (("x_scale", 1), ("x_zero", 2), ("y_scale", 6), ("y_zero", 7))}
+                shape = tuple(init[n.input[3]].shape)
+            except KeyError as e:
+                raise QuantError(f"{int8_path}: {n.name}: {e} is not a constant") from None
+            if params["weight_shape"] is not None and params["weight_shape"] != shape:
+                raise QuantError(f"{int8_path}: {n.name}: weights {shape}, its other call's "
+                                 f"{params['weight_shape']}")
+            params["weight_shape"] = shape
+            for k, v in vals.items():
+                params[k].append(v)
         out.append(params)
     return out
 
