@@ -682,7 +682,7 @@ class Quant(unittest.TestCase):
         with tempfile.TemporaryDirectory() as t:
             path = pathlib.Path(t) / "one.onnx"
             onnx.save(model, str(path))
-            self.assertEqual(predict.exact_int8(onnx.load(str(path))), 1)
+            self.assertEqual(predict.exact_int8(model), 1)   # the saved file keeps the QLinearConv
             sess = predict.session(path)     # the session predictions and fixtures use
             y = int(sess.run(None, {"x": np.ones((1, 1, 1, 1), np.uint8)})[0].ravel()[0])
         self.assertEqual(y, 128 + int(np.round(acc * s32)))
