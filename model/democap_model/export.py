@@ -1,7 +1,14 @@
 """Export a checkpoint to fp32 ONNX and to int8 QOperator ONNX (static calibration).
 
     python -m democap_model.export --checkpoint model/runs/main/best.pt --out model/ \
-        --calibration target/datasets/train
+        --calibration target/datasets/train \
+        [--choose-percentile-on target/datasets/val --percentiles 99.999,99.9999]
+
+`--choose-percentile-on` quantizes once per candidate percentile, runs each int8 model (as the
+box runs it, `predict.session`) on every 8th sample of that val split, and keeps the one with
+the lowest MPJPE + MPMPE (train.py's checkpoint score); the scores go to
+`<name>-int8-calibration.json`. The best percentile is a property of the network: 99.9999 for
+the shipped fourth stage, 99.999 for the width-32 run (model/README.md).
 
 The int8 model quantizes the convolutions and their ReLUs (folded into the convolution's uint8
 output with zero point 0), per tensor (QLinearConv with uint8
@@ -219,6 +226,57 @@ def _quantize(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarr
                     extra_options={"CalibPercentile": percentile, "TensorQuantOverrides": overrides or {}})
 
 
+def parse_percentiles(text: str) -> list[float]:
+    """'99.999,99.9999' -> [99.999, 99.9999]: at least one, no repeats."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ValueError("not a comma-separated list of numbers") from None
+    if len(set(values)) != len(values):
+        raise ValueError("a percentile is listed twice")
+    return values
+
+
+def int8_val_score(int8: pathlib.Path, val: Dataset, every: int) -> dict:
+    """MPJPE and MPMPE (mm) of an int8 model on every `every`th val sample, run as the box runs
+    it (`predict.session`): the figures train.py chooses checkpoints by."""
+    from . import predict, train
+    markers, joints, _ = predict.run_split([int8], val, every=every)[0]
+    truth = val.truth_mm(np.arange(0, len(val), every))
+    joint_err = np.linalg.norm(joints - truth[:, -joints.shape[1]:], axis=-1)[:, train.EVAL_JOINTS]
+    row = {"samples": int(len(truth)), "mpjpe_mm": float(np.nanmean(joint_err))}
+    if not np.isnan(markers).all():
+        row["mpmpe_mm"] = float(np.nanmean(np.linalg.norm(markers - truth[:, :markers.shape[1]], axis=-1)))
+    row["score_mm"] = train.score(row)
+    return row
+
+
+def choose_percentile(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray,
+                      percentiles: list[float], val: Dataset, every: int,
+                      scales_from: pathlib.Path | None = None) -> tuple[float, list[dict]]:
+    """Quantizes `fp32` at each percentile, scores each on `val`, and leaves the best at `out`.
+    Returns the chosen percentile and one row per candidate (its percentile and scores)."""
+    if scales_from is not None:
+        raise DataError("--scales-from fixes the activation scales: there is no percentile to choose")
+    if not percentiles:
+        raise DataError("no candidate percentiles")
+    rows, best = [], None
+    for p in percentiles:
+        candidate = out.with_name(f"{out.stem}.p{p}.onnx")
+        try:
+            quantize_int8(fp32, candidate, calibration_views, p)
+            row = {"percentile": p, **int8_val_score(candidate, val, every)}
+            print(f"export: percentile {p}: MPJPE {row['mpjpe_mm']:.2f} mm, "
+                  f"MPMPE {row.get('mpmpe_mm', float('nan')):.2f} mm on {row['samples']} val samples")
+            rows.append(row)
+            if best is None or row["score_mm"] < best["score_mm"]:
+                best = row
+                candidate.replace(out)
+        finally:
+            candidate.unlink(missing_ok=True)
+    return best["percentile"], rows
+
+
 def sha256(path: pathlib.Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -260,8 +318,16 @@ def main(argv=None):
     ap.add_argument("--calibration", type=pathlib.Path, required=True,
                     help="a dataset split of training frames (never val or test)")
     ap.add_argument("--calibration-samples", type=int, default=600)
-    ap.add_argument("--calibration-percentile", type=float, default=CALIBRATION_PERCENTILE,
-                    help="activation ranges at this percentile of the calibration frames' values")
+    ap.add_argument("--calibration-percentile", type=float,
+                    help="activation ranges at this percentile of the calibration frames' values "
+                         f"(default {CALIBRATION_PERCENTILE})")
+    ap.add_argument("--choose-percentile-on", type=pathlib.Path,
+                    help="a val split: quantize at each of --percentiles and keep the int8 model "
+                         "with the lowest MPJPE + MPMPE on it")
+    ap.add_argument("--percentiles", default="99.99,99.999,99.9995,99.9999",
+                    help="comma-separated candidates for --choose-percentile-on")
+    ap.add_argument("--choose-every", type=int, default=8,
+                    help="score every Nth val sample when choosing the percentile")
     ap.add_argument("--scales-from", type=pathlib.Path,
                     help="an int8 model of the same network whose activation scales the int8 export "
                          "keeps (for a --qat run: the calibration model it was fine-tuned with)")
@@ -270,9 +336,23 @@ def main(argv=None):
         print(f"export: --calibration-samples must be at least 1, got {args.calibration_samples}",
               file=sys.stderr)
         return 64
-    if not 50.0 < args.calibration_percentile <= 100.0:
-        print(f"export: --calibration-percentile must be in (50, 100], got {args.calibration_percentile}",
-              file=sys.stderr)
+    if args.choose_percentile_on is not None and args.calibration_percentile is not None:
+        print("export: --calibration-percentile fixes the percentile and --choose-percentile-on "
+              "chooses it: give one", file=sys.stderr)
+        return 64
+    if args.calibration_percentile is None:
+        args.calibration_percentile = CALIBRATION_PERCENTILE
+    try:
+        percentiles = parse_percentiles(args.percentiles)
+    except ValueError as e:
+        print(f"export: --percentiles {args.percentiles!r}: {e}", file=sys.stderr)
+        return 64
+    for p in [args.calibration_percentile, *percentiles]:
+        if not 50.0 < p <= 100.0:
+            print(f"export: a calibration percentile must be in (50, 100], got {p}", file=sys.stderr)
+            return 64
+    if args.choose_every < 1:
+        print(f"export: --choose-every must be at least 1, got {args.choose_every}", file=sys.stderr)
         return 64
     try:
         net = load_checkpoint(args.checkpoint)
@@ -283,6 +363,15 @@ def main(argv=None):
         ds = Dataset(args.calibration)
         if ds.split != "train":
             raise DataError(f"{args.calibration}: calibration must use the train split, not {ds.split}")
+        val = None
+        if args.choose_percentile_on is not None:
+            if args.scales_from is not None:
+                raise DataError("--scales-from fixes the activation scales: there is no percentile "
+                                "for --choose-percentile-on to choose")
+            val = Dataset(args.choose_percentile_on)
+            if val.split != "val":
+                raise DataError(f"{args.choose_percentile_on}: the percentile is chosen on the val "
+                                f"split, not {val.split}")
         args.out.mkdir(parents=True, exist_ok=True)
         fp32 = args.out / f"{args.name}-fp32.onnx"
         int8 = args.out / f"{args.name}-int8.onnx"
@@ -290,7 +379,19 @@ def main(argv=None):
         rng = np.random.default_rng(7)
         idx = rng.choice(len(ds), size=min(args.calibration_samples, len(ds)), replace=False)
         views = ds.render_samples(np.sort(idx))[0].numpy().reshape(-1, 2, 1, VIEW_SIZE, VIEW_SIZE)
-        quantize_int8(fp32, int8, views, args.calibration_percentile, args.scales_from)
+        report = args.out / f"{args.name}-int8-calibration.json"
+        if args.choose_percentile_on is None:
+            quantize_int8(fp32, int8, views, args.calibration_percentile, args.scales_from)
+            report.unlink(missing_ok=True)   # a chosen percentile's scores, no longer this model's
+        else:
+            chosen, rows = choose_percentile(fp32, int8, views, percentiles, val, args.choose_every,
+                                             args.scales_from)
+            report.write_text(json.dumps({
+                "checkpoint": str(args.checkpoint), "val": str(args.choose_percentile_on),
+                "every": args.choose_every, "samples": rows[0]["samples"],
+                "calibration_samples": len(views), "chosen_percentile": chosen,
+                "candidates": rows}, indent=1) + "\n")
+            print(f"{report}: percentile {chosen} chosen")
         # The per-view branches, for the two views on two threads (split_views.py).
         branches = split_views.split(fp32) + split_views.split(int8)
         for p in (fp32, int8, *branches):

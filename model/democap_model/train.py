@@ -27,6 +27,10 @@ from .losses import js_loss, wing_loss
 from .net import JOINTS, MARKERS, NetConfig, build, count_macs
 
 
+# The joints MPJPE counts (democap-eval's EVAL_JOINTS): all but the two toe ends, 14 and 18.
+EVAL_JOINTS = [j for j in range(JOINTS) if j not in (14, 18)]
+
+
 def keypoint_slice(cfg: NetConfig):
     """Which of the 72 truth rows the network predicts."""
     return slice(0, MARKERS + JOINTS) if cfg.markers else slice(MARKERS, MARKERS + JOINTS)
@@ -51,7 +55,7 @@ def validate(net, ds: Dataset, idx: np.ndarray, batch: int, device):
         errs.append(e.cpu().numpy())
     net.train()
     e = np.concatenate(errs)
-    joints = e[:, -JOINTS:][:, [j for j in range(JOINTS) if j not in (14, 18)]]
+    joints = e[:, -JOINTS:][:, EVAL_JOINTS]
     result = {"mpjpe_mm": float(np.nanmean(joints))}
     result["pck50_joints"] = float(np.nanmean(joints < 50.0))
     if cfg.markers:

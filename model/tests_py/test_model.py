@@ -423,6 +423,64 @@ class Training(unittest.TestCase):
             self.assertEqual(export.main(common + ["--calibration-samples", "0"]), 64)
             self.assertFalse(out.exists())
 
+    def test_export_chooses_the_calibration_percentile_on_val(self):
+        from democap_model import export, predict, train
+        with tempfile.TemporaryDirectory() as t:
+            tr = write_split(t, split="train")
+            va = write_split(t, split="val", seed=1)
+            run = pathlib.Path(t) / "run"
+            self.assertEqual(train.main(["--train", str(tr), "--val", str(va), "--out", str(run),
+                                         "--width", "8", "--steps", "2", "--batch", "2", "--val-every", "2",
+                                         "--val-samples", "4", "--threads", "1"]), 0)
+            out = pathlib.Path(t) / "out"
+            common = ["--checkpoint", str(run / "best.pt"), "--out", str(out), "--calibration", str(tr),
+                      "--calibration-samples", "4"]
+            # Bad settings are refused before anything is written.
+            self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
+                                                   "--calibration-percentile", "99.9"]), 64)
+            self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
+                                                   "--percentiles", "99.9,x"]), 64)
+            self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
+                                                   "--percentiles", "99.9,99.9"]), 64)
+            self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
+                                                   "--percentiles", "99.9,40"]), 64)
+            self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
+                                                   "--choose-every", "0"]), 64)
+            self.assertEqual(export.main(common + ["--choose-percentile-on", str(tr)]), 65)   # train, not val
+            self.assertFalse(out.exists())
+            self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
+                                                   "--percentiles", "60,100", "--choose-every", "3"]), 0)
+            report = json.loads((out / "democap-int8-calibration.json").read_text())
+            rows = report["candidates"]
+            self.assertEqual([r["percentile"] for r in rows], [60.0, 100.0])
+            self.assertEqual(report["samples"], 4)            # samples 0, 3, 6, 9 of 12
+            best = min(rows, key=lambda r: r["score_mm"])
+            self.assertEqual(report["chosen_percentile"], best["percentile"])
+            # The two candidates are different models (60 clips most activations) ...
+            self.assertNotEqual(rows[0]["score_mm"], rows[1]["score_mm"])
+            # ... the scores are those democap-eval's figures come from, recomputed here ...
+            markers, joints, _ = predict.run_split([out / "democap-int8.onnx"], Dataset(va), every=3)[0]
+            truth = Dataset(va).truth_mm(np.arange(0, 12, 3))
+            mpjpe = np.nanmean(np.linalg.norm(joints - truth[:, 53:], axis=-1)[:, train.EVAL_JOINTS])
+            self.assertAlmostEqual(best["mpjpe_mm"], float(mpjpe), places=3)
+            # ... and the kept int8 model is the chosen one: a fixed-percentile export matches it.
+            fixed = pathlib.Path(t) / "fixed"
+            self.assertEqual(export.main(["--checkpoint", str(run / "best.pt"), "--out", str(fixed),
+                                          "--calibration", str(tr), "--calibration-samples", "4",
+                                          "--calibration-percentile", str(best["percentile"])]), 0)
+            self.assertEqual(export.sha256(fixed / "democap-int8.onnx"), export.sha256(out / "democap-int8.onnx"))
+            self.assertEqual(sorted(p.name for p in out.glob("*.p*.onnx")), [])   # no candidate left behind
+            # The order the candidates are listed in does not change the choice.
+            kept = export.sha256(out / "democap-int8.onnx")
+            self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
+                                                   "--percentiles", "100,60", "--choose-every", "3"]), 0)
+            again = json.loads((out / "democap-int8-calibration.json").read_text())
+            self.assertEqual(again["chosen_percentile"], best["percentile"])
+            self.assertEqual(export.sha256(out / "democap-int8.onnx"), kept)
+            # A fixed-percentile export over it drops the report that no longer describes it.
+            self.assertEqual(export.main(common + ["--calibration-percentile", "99.9"]), 0)
+            self.assertFalse((out / "democap-int8-calibration.json").exists())
+
     def test_a_batchnorm_network_trains_and_exports_as_the_plain_chain(self):
         from democap_model import export, train
         from democap_model.net import fold_batchnorm
