@@ -127,6 +127,19 @@ def write_split(dir_, n=12, split="train", seed=0, break_offsets=False):
     return d
 
 
+def train_tiny(test, dir_, name, steps, *extra):
+    """Train and val splits of 12 samples in `dir_` and a width-8 network trained `steps` steps
+    on them into `dir_/name` (asserted to succeed): (train, val, run directory)."""
+    from democap_model import train
+    tr = write_split(dir_, split="train")
+    va = write_split(dir_, split="val", seed=1)
+    out = pathlib.Path(dir_) / name
+    test.assertEqual(train.main(["--train", str(tr), "--val", str(va), "--out", str(out), "--width", "8",
+                                 "--steps", str(steps), "--batch", "2", "--val-every", str(steps),
+                                 "--val-samples", "4", "--threads", "1", *extra]), 0)
+    return tr, va, out
+
+
 class Data(unittest.TestCase):
     def test_missing_empty_and_inconsistent_splits_are_refused_by_file(self):
         with tempfile.TemporaryDirectory() as t:
@@ -426,12 +439,7 @@ class Training(unittest.TestCase):
     def test_export_chooses_the_calibration_percentile_on_val(self):
         from democap_model import export, predict, train
         with tempfile.TemporaryDirectory() as t:
-            tr = write_split(t, split="train")
-            va = write_split(t, split="val", seed=1)
-            run = pathlib.Path(t) / "run"
-            self.assertEqual(train.main(["--train", str(tr), "--val", str(va), "--out", str(run),
-                                         "--width", "8", "--steps", "2", "--batch", "2", "--val-every", "2",
-                                         "--val-samples", "4", "--threads", "1"]), 0)
+            tr, va, run = train_tiny(self, t, "run", 2)
             out = pathlib.Path(t) / "out"
             common = ["--checkpoint", str(run / "best.pt"), "--out", str(out), "--calibration", str(tr),
                       "--calibration-samples", "4"]
@@ -487,12 +495,7 @@ class Training(unittest.TestCase):
         import onnx
         import onnxruntime as ort
         with tempfile.TemporaryDirectory() as t:
-            tr = write_split(t, split="train")
-            va = write_split(t, split="val", seed=1)
-            out = pathlib.Path(t) / "bn"
-            self.assertEqual(train.main(["--train", str(tr), "--val", str(va), "--out", str(out),
-                                         "--width", "8", "--steps", "4", "--batch", "2", "--val-every", "4",
-                                         "--val-samples", "4", "--threads", "1", "--norm"]), 0)
+            tr, va, out = train_tiny(self, t, "bn", 4, "--norm")
             state = torch.load(out / "best.pt", weights_only=False)
             self.assertTrue(state["config"]["norm"])
             # Training moved the running statistics: folding them is not a no-op.
