@@ -27,7 +27,7 @@ from .losses import js_loss, wing_loss
 from .net import JOINTS, MARKERS, NetConfig, build, count_macs
 
 
-# The joints MPJPE counts (democap-eval's EVAL_JOINTS): all but the two toe ends, 14 and 18.
+# The joints MPJPE counts (democap-eval's EVAL_JOINTS): all but the toes (14 RightToeBase, 18 LeftToeBase).
 EVAL_JOINTS = [j for j in range(JOINTS) if j not in (14, 18)]
 
 
