@@ -252,12 +252,9 @@ def int8_val_score(int8: pathlib.Path, val: Dataset, every: int) -> dict:
 
 
 def choose_percentile(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray,
-                      percentiles: list[float], val: Dataset, every: int,
-                      scales_from: pathlib.Path | None = None) -> tuple[float, list[dict]]:
+                      percentiles: list[float], val: Dataset, every: int) -> tuple[float, list[dict]]:
     """Quantizes `fp32` at each percentile, scores each on `val`, and leaves the best at `out`.
     Returns the chosen percentile and one row per candidate (its percentile and scores)."""
-    if scales_from is not None:
-        raise DataError("--scales-from fixes the activation scales: there is no percentile to choose")
     if not percentiles:
         raise DataError("no candidate percentiles")
     rows, best = [], None
@@ -384,8 +381,7 @@ def main(argv=None):
             quantize_int8(fp32, int8, views, args.calibration_percentile, args.scales_from)
             report.unlink(missing_ok=True)   # a chosen percentile's scores, no longer this model's
         else:
-            chosen, rows = choose_percentile(fp32, int8, views, percentiles, val, args.choose_every,
-                                             args.scales_from)
+            chosen, rows = choose_percentile(fp32, int8, views, percentiles, val, args.choose_every)
             report.write_text(json.dumps({
                 "checkpoint": str(args.checkpoint), "val": str(args.choose_percentile_on),
                 "every": args.choose_every, "samples": rows[0]["samples"],

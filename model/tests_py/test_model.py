@@ -455,6 +455,8 @@ class Training(unittest.TestCase):
             self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
                                                    "--choose-every", "0"]), 64)
             self.assertEqual(export.main(common + ["--choose-percentile-on", str(tr)]), 65)   # train, not val
+            self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),   # scales fixed
+                                                   "--scales-from", str(pathlib.Path(t) / "x.onnx")]), 65)
             self.assertFalse(out.exists())
             self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
                                                    "--percentiles", "60,100", "--choose-every", "3"]), 0)
