@@ -90,8 +90,12 @@ fn a_failing_model_call_is_flagged_counted_and_the_loop_goes_on() {
             n[0] += 1;
         }
     });
+    // How many model calls fit in the run depends on the machine: the int8 model's calls
+    // took 0.95 s each on one 2-core development machine beside the four rendering camera
+    // threads (and far less on others), so the run is long enough for several calls there,
+    // and the checks below need a whole cycle of four calls, not a call rate.
     let args = RunArgs {
-        frames: Some(120),
+        frames: Some(300),
         // Every set complete, so that only the failed calls are not solved.
         set_deadline_ms: Some(2000.0),
         udp: format!("127.0.0.1:{port}"),
@@ -105,14 +109,17 @@ fn a_failing_model_call_is_flagged_counted_and_the_loop_goes_on() {
     receiver.join().unwrap();
     let [solved, not_solved] = *counts.lock().unwrap();
     println!("{report:#?}\nreceived {solved} solved, {not_solved} not solved");
-    assert_eq!(report.frame_sets, 120);
-    assert_eq!(report.emitted + report.dropped_oldest, 120);
+    assert_eq!(report.frame_sets, 300);
+    assert_eq!(report.emitted + report.dropped_oldest, 300);
     assert_eq!(report.solved + report.not_solved, report.emitted);
     // Every 4th call failed, and only those.
     let calls = report.solved + report.model_failures;
     assert!(report.model_failures >= calls / 4 - 1 && report.model_failures <= calls / 4 + 1);
     assert_eq!(report.not_solved, report.model_failures, "{report:?}");
-    assert!(report.solved >= 10, "{report:?}");
+    // At least one failed call, and the loop went on: with every 4th call failing, a 4th
+    // solved call comes after the first failed one.
+    assert!(report.model_failures >= 1, "{report:?}");
+    assert!(report.solved >= 4, "{report:?}");
     assert!(not_solved >= report.model_failures * 9 / 10);
     assert!(solved >= report.solved * 9 / 10);
 }
