@@ -100,12 +100,13 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
     // Every frame set is either solved, not solved (flagged) or dropped (counted).
     assert_eq!(report.emitted + report.dropped_oldest, report.frame_sets);
     assert_eq!(report.solved + report.not_solved, report.emitted);
-    // Enough model calls for the per-call counts to mean something. How many of the sets
-    // the model keeps up with is the machine's speed, not this test's subject: 200 of the
-    // 10,000 on session 22's development machine, whose tract int8 calls took 1.25 s each
+    // Enough model calls after warm-up (the per-call counts and the hot role start at the
+    // WARM_UP_FRAMES-th solved set) for the counts to mean something. How many of the sets
+    // the model keeps up with is the machine's speed, not this test's subject: 201 of the
+    // 10,100 on session 22's development machine, whose tract int8 calls took 1.25 s each
     // beside the rendering cameras (docs/benchmarks.md), thousands on earlier ones.
     assert!(
-        report.solved >= 100,
+        report.solved >= democap::run::WARM_UP_FRAMES + 50,
         "only {} frame sets solved",
         report.solved
     );
@@ -122,9 +123,10 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
     assert_eq!(stamped, frames, "a frame with out-of-order latency stamps");
 
     // The same with the two views on two threads (the back view's thread allocates only
-    // inside model calls, from the pool): a shorter run.
+    // inside model calls, from the pool): a shorter run, long enough for calls after
+    // warm-up on a slow machine (57 solved in 2,100 sets on session 22's).
     let args = RunArgs {
-        frames: Some(democap::run::WARM_UP_FRAMES + 2_000),
+        frames: Some(democap::run::WARM_UP_FRAMES + 6_000),
         view_threads: 2,
         udp: "off".into(),
         ..args
@@ -160,6 +162,10 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
         growth <= report.model_pool_carved_bytes / 100,
         "two view threads: the pool grew by {growth} bytes after warm-up"
     );
-    assert!(report.solved >= 20, "only {} solved", report.solved);
+    assert!(
+        report.solved >= democap::run::WARM_UP_FRAMES + 20,
+        "only {} solved",
+        report.solved
+    );
     assert_eq!(report.not_solved, 0);
 }
