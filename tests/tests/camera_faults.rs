@@ -112,14 +112,18 @@ fn a_failing_model_call_is_flagged_counted_and_the_loop_goes_on() {
     assert_eq!(report.frame_sets, 300);
     assert_eq!(report.emitted + report.dropped_oldest, 300);
     assert_eq!(report.solved + report.not_solved, report.emitted);
-    // Every 4th call failed, and only those.
-    let calls = report.solved + report.model_failures;
-    assert!(report.model_failures >= calls / 4 - 1 && report.model_failures <= calls / 4 + 1);
-    assert_eq!(report.not_solved, report.model_failures, "{report:?}");
     // At least one failed call, and the loop went on: with every 4th call failing, a 4th
     // solved call comes after the first failed one.
     assert!(report.model_failures >= 1, "{report:?}");
     assert!(report.solved >= 4, "{report:?}");
+    // Every 4th call failed, and only those.
+    let calls = report.solved + report.model_failures;
+    assert!(
+        report.model_failures >= (calls / 4).saturating_sub(1)
+            && report.model_failures <= calls / 4 + 1,
+        "{report:?}"
+    );
+    assert_eq!(report.not_solved, report.model_failures, "{report:?}");
     assert!(not_solved >= report.model_failures * 9 / 10);
     assert!(solved >= report.solved * 9 / 10);
 }
