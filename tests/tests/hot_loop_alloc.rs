@@ -151,16 +151,23 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
     assert!(lo > 0);
     // Two threads share the pool's free lists, so how many blocks of one size are live at
     // once depends on how their calls interleave, and a new peak can carve a block after
-    // warm-up. It is bounded (at most each thread's own peak, added) and never reaches the
-    // system allocator; assert it stays a sliver of the pool.
+    // warm-up (0 bytes in some runs, 135 KB of 10.4 MB in one of session 23's: a share of
+    // the pool is no bound). The bound: of each block size, the two threads together hold
+    // at most their two own peaks, added; each thread has run its call (the same
+    // allocations every time) before warm-up ends, so the pool carved by then holds at least
+    // the larger of the two peaks of each size, and the pool can never need more than twice
+    // what it carved by the end of warm-up. It never reaches the system allocator (above);
+    // the one-thread run above asserts that the pool does not grow at all.
     let growth = report.model_pool_carved_bytes - report.model_pool_carved_bytes_at_warm_up;
     println!(
         "two view threads: pool carved {} KiB at warm-up, +{growth} bytes after",
         report.model_pool_carved_bytes_at_warm_up / 1024
     );
     assert!(
-        growth <= report.model_pool_carved_bytes / 100,
-        "two view threads: the pool grew by {growth} bytes after warm-up"
+        report.model_pool_carved_bytes <= 2 * report.model_pool_carved_bytes_at_warm_up,
+        "two view threads: the pool grew by {growth} bytes after warm-up, past twice its {} \
+         bytes then",
+        report.model_pool_carved_bytes_at_warm_up
     );
     assert!(
         report.solved >= democap::run::WARM_UP_FRAMES + 10,
