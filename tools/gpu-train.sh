@@ -52,17 +52,17 @@ pack)
     (cd model && "$PY" -m democap_model.pack pack --split "$DS/train" --out "$PACKED/train.dcpack")
     (cd model && "$PY" -m democap_model.pack pack --split "$DS/val" --val-subset 512 \
         --out "$PACKED/val512.dcpack")
-    du -sh "$PACKED"
     # What the device call sends: the tracked and untracked-not-ignored files, plus the packs
     # it carries; the device tool refuses a call over 64 MiB.
     tree_bytes=$(git ls-files -z -c -o --exclude-standard | xargs -0 -r stat -c %s -- 2>/dev/null \
         | awk '{ s += $1 } END { print s + 0 }')
     pack_bytes=$(du -sb "$PACKED" | cut -f1)
     total=$((tree_bytes + pack_bytes))
-    limit=$((64 * 1024 * 1024))
-    echo "gpu-train: the call would send $((total / 1048576)) MiB (working tree $((tree_bytes / 1048576)) MiB + packs $((pack_bytes / 1048576)) MiB) of at most 64 MiB"
+    mib=1048576
+    limit=$((64 * mib))
+    echo "gpu-train: the call would send $((total / mib)) MiB (working tree $((tree_bytes / mib)) MiB + packs $((pack_bytes / mib)) MiB) of at most $((limit / mib)) MiB"
     if [ "$total" -gt "$limit" ]; then
-        echo "gpu-train: that is over the device tool's 64 MiB: the call would be refused; make the working tree smaller (untracked files count too)" >&2
+        echo "gpu-train: that is over the device tool's limit: the call would be refused; make the working tree smaller (untracked files count too)" >&2
         exit 1
     fi
     ;;
