@@ -54,6 +54,8 @@ variants=(
     "no-augment|--no-augment"
     "oml|--arch oml"
     "batchnorm|--norm"
+    "pose-only-bn|--pose-only --norm"
+    "one-view-bn|--views 1 --norm"
 )
 tuning=(
     "js-weight-3|--js-weight 3"
