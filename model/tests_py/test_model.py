@@ -696,8 +696,11 @@ class Quant(unittest.TestCase):
                 self.assertGreater(float((diff < 1.01).float().mean()), 0.999, p["name"])
                 checked += 1
             self.assertEqual(checked, 19)
-            # predict's int8 session (exact_int8) scores what the simulation computes, where
-            # onnxruntime's own QLinearConv, saturating here, does not.
+            # predict's int8 session (exact_int8) scores what the simulation computes, within the
+            # tract check's bound (1e-4, normalized), on every host. onnxruntime's own
+            # QLinearConv does so only where it has VNNI (session 26's Zen 5: both 5.1e-6 off);
+            # on x86 without it, it saturates u8 x s8 pair sums and is 1e-3 or more off, which is
+            # why it is not the reference. The exact session is never the further of the two.
             from democap_model import predict
             raw = ort.InferenceSession(str(int8), providers=["CPUExecutionProvider"])
             exact = predict.session(int8)
@@ -706,7 +709,8 @@ class Quant(unittest.TestCase):
                 sim_z = plain(probe)["keypoints"][0].numpy()
             raw_gap = np.abs(raw.run(None, feed)[0] - sim_z).max()
             exact_gap = np.abs(exact.run(None, feed)[0] - sim_z).max()
-            self.assertLess(exact_gap, 0.1 * raw_gap, (exact_gap, raw_gap))
+            self.assertLess(exact_gap, 1e-4, (exact_gap, raw_gap))
+            self.assertLessEqual(exact_gap, raw_gap + 1e-6, (exact_gap, raw_gap))
             self.assertEqual(predict.exact_int8(onnx.load(str(int8))), 38)
             self.assertEqual(predict.exact_int8(onnx.load(str(fp32))), 0)
             # The state_dict is still the plain network's, and gradients reach the weights.
