@@ -8,7 +8,12 @@
 box runs it, `predict.session`) on every 8th sample of that val split, and keeps the one with
 the lowest MPJPE + MPMPE (train.py's checkpoint score); the scores go to
 `<name>-int8-calibration.json`. The best percentile is a property of the network: 99.9999 for
-the shipped fourth stage, 99.999 for the width-32 run (model/README.md).
+the shipped fourth stage, 99.999 for the width-32 run (model/README.md). `--scales-candidate
+INT8` adds one more candidate: the activation scales of another int8 model of the same network
+(`--scales-from`'s overrides), typically the shipped model when exporting its continued run;
+the seventh width-32 cycle kept the sixth's scales that way (val/8 int8 score 169.6 mm against
+182.4 for its best own percentile, 99.9999: percentile calibration of a network can be far
+worse than the scales of its predecessor, which were themselves chosen on val).
 
 The int8 model quantizes the convolutions and their ReLUs (folded into the convolution's uint8
 output with zero point 0), per tensor (QLinearConv with uint8
@@ -252,26 +257,55 @@ def int8_val_score(int8: pathlib.Path, val: Dataset, every: int) -> dict:
 
 
 def choose_percentile(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray,
-                      percentiles: list[float], val: Dataset, every: int) -> tuple[float, list[dict]]:
-    """Quantizes `fp32` at each percentile, scores each on `val`, and leaves the best at `out`.
-    Returns the chosen percentile and one row per candidate (its percentile and scores)."""
-    if not percentiles:
+                      percentiles: list[float], val: Dataset, every: int,
+                      scales_candidates: list[pathlib.Path] = ()) -> tuple[dict, list[dict]]:
+    """Quantizes `fp32` at each percentile, and with the activation scales of each of
+    `scales_candidates` (int8 models of the same network, `scale_overrides`), scores each on
+    `val`, and leaves the best at `out`. Returns the chosen row and one row per candidate: its
+    percentile (None for a scales candidate), its `scales_from` (None for a percentile) and
+    its scores. On a tie the first listed wins: the percentiles, then the scales candidates."""
+    if not percentiles and not scales_candidates:
         raise DataError("no candidate percentiles")
+    import shutil
+    import tempfile
     rows, best = [], None
-    for p in percentiles:
-        candidate = out.with_name(f"{out.stem}.p{p}.onnx")
-        try:
-            quantize_int8(fp32, candidate, calibration_views, p)
-            row = {"percentile": p, **int8_val_score(candidate, val, every)}
-            print(f"export: percentile {p}: MPJPE {row['mpjpe_mm']:.2f} mm, "
-                  f"MPMPE {row.get('mpmpe_mm', float('nan')):.2f} mm on {row['samples']} val samples")
+    todo = [(p, None) for p in percentiles] + [(None, r) for r in scales_candidates]
+    with tempfile.TemporaryDirectory() as refs:
+        # The references are read from copies: one of them may be the int8 model at `out`
+        # (the shipped one, which the first better candidate replaces).
+        copies = {}
+        for k, ref in enumerate(scales_candidates):
+            if not ref.is_file():
+                raise DataError(f"{ref}: no such int8 model (--scales-candidate)")
+            copies[ref] = pathlib.Path(refs) / f"scales{k}.onnx"
+            shutil.copyfile(ref, copies[ref])
+        for k, (p, ref) in enumerate(todo):
+            row = _candidate(fp32, out, calibration_views, p, ref, copies.get(ref), val, every, k)
             rows.append(row)
             if best is None or row["score_mm"] < best["score_mm"]:
                 best = row
-                candidate.replace(out)
-        finally:
-            candidate.unlink(missing_ok=True)
-    return best["percentile"], rows
+                out.with_name(f"{out.stem}.c{k}.onnx").replace(out)
+            else:
+                out.with_name(f"{out.stem}.c{k}.onnx").unlink(missing_ok=True)
+    return best, rows
+
+
+def _candidate(fp32, out, calibration_views, p, ref, ref_copy, val, every, k) -> dict:
+    """One candidate of `choose_percentile`, quantized to `<out stem>.c<k>.onnx` and scored
+    (the file is removed if scoring fails)."""
+    candidate = out.with_name(f"{out.stem}.c{k}.onnx")
+    try:
+        quantize_int8(fp32, candidate, calibration_views,
+                      CALIBRATION_PERCENTILE if p is None else p, ref_copy)
+        row = {"percentile": p, "scales_from": None if ref is None else str(ref),
+               **int8_val_score(candidate, val, every)}
+    except BaseException:
+        candidate.unlink(missing_ok=True)
+        raise
+    what = f"percentile {p}" if ref is None else f"the scales of {ref}"
+    print(f"export: {what}: MPJPE {row['mpjpe_mm']:.2f} mm, "
+          f"MPMPE {row.get('mpmpe_mm', float('nan')):.2f} mm on {row['samples']} val samples")
+    return row
 
 
 def sha256(path: pathlib.Path) -> str:
@@ -325,6 +359,10 @@ def main(argv=None):
                     help="comma-separated candidates for --choose-percentile-on")
     ap.add_argument("--choose-every", type=int, default=8,
                     help="score every Nth val sample when choosing the percentile")
+    ap.add_argument("--scales-candidate", type=pathlib.Path, action="append", default=[],
+                    help="with --choose-percentile-on: also try the activation scales of this int8 "
+                         "model of the same network (e.g. the shipped one, for its continued run); "
+                         "may be given more than once")
     ap.add_argument("--scales-from", type=pathlib.Path,
                     help="an int8 model of the same network whose activation scales the int8 export "
                          "keeps (for a --qat run: the calibration model it was fine-tuned with)")
@@ -332,6 +370,10 @@ def main(argv=None):
     if args.calibration_samples < 1:
         print(f"export: --calibration-samples must be at least 1, got {args.calibration_samples}",
               file=sys.stderr)
+        return 64
+    if args.scales_candidate and args.choose_percentile_on is None:
+        print("export: --scales-candidate is a candidate for --choose-percentile-on to choose "
+              "among; without a choice use --scales-from", file=sys.stderr)
         return 64
     if args.choose_percentile_on is not None and args.calibration_percentile is not None:
         print("export: --calibration-percentile fixes the percentile and --choose-percentile-on "
@@ -381,13 +423,16 @@ def main(argv=None):
             quantize_int8(fp32, int8, views, args.calibration_percentile, args.scales_from)
             report.unlink(missing_ok=True)   # a chosen percentile's scores, no longer this model's
         else:
-            chosen, rows = choose_percentile(fp32, int8, views, percentiles, val, args.choose_every)
+            chosen, rows = choose_percentile(fp32, int8, views, percentiles, val, args.choose_every,
+                                             args.scales_candidate)
             report.write_text(json.dumps({
                 "checkpoint": str(args.checkpoint), "val": str(args.choose_percentile_on),
                 "every": args.choose_every, "samples": rows[0]["samples"],
-                "calibration_samples": len(views), "chosen_percentile": chosen,
-                "candidates": rows}, indent=1) + "\n")
-            print(f"{report}: percentile {chosen} chosen")
+                "calibration_samples": len(views), "chosen_percentile": chosen["percentile"],
+                "chosen_scales_from": chosen["scales_from"], "candidates": rows}, indent=1) + "\n")
+            what = (f"percentile {chosen['percentile']}" if chosen["scales_from"] is None
+                    else f"the scales of {chosen['scales_from']}")
+            print(f"{report}: {what} chosen")
         # The per-view branches, for the two views on two threads (split_views.py).
         branches = split_views.split(fp32) + split_views.split(int8)
         for p in (fp32, int8, *branches):

@@ -8,6 +8,7 @@ Run: .venv/bin/python -m unittest discover -s model/tests_py -v   (from the repo
 import json
 import math
 import pathlib
+import shutil
 import sys
 import tempfile
 import unittest
@@ -479,13 +480,46 @@ class Training(unittest.TestCase):
                                           "--calibration", str(tr), "--calibration-samples", "4",
                                           "--calibration-percentile", str(best["percentile"])]), 0)
             self.assertEqual(export.sha256(fixed / "democap-int8.onnx"), export.sha256(out / "democap-int8.onnx"))
-            self.assertEqual(sorted(p.name for p in out.glob("*.p*.onnx")), [])   # no candidate left behind
+            self.assertEqual(sorted(p.name for p in out.glob("*.onnx")),   # no candidate left behind
+                             ["democap-fp32.onnx", "democap-fp32.view0.onnx", "democap-fp32.view1.onnx",
+                              "democap-int8.onnx", "democap-int8.view0.onnx", "democap-int8.view1.onnx"])
             # The order the candidates are listed in does not change the choice.
             kept = export.sha256(out / "democap-int8.onnx")
             self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
                                                    "--percentiles", "100,60", "--choose-every", "3"]), 0)
             again = json.loads((out / "democap-int8-calibration.json").read_text())
             self.assertEqual(again["chosen_percentile"], best["percentile"])
+            self.assertEqual(export.sha256(out / "democap-int8.onnx"), kept)
+            # Another int8 model's activation scales as a candidate (the shipped model's, for a
+            # continued run): scored beside the percentiles and kept when it is the best.
+            worst = max(rows, key=lambda r: r["score_mm"])
+            ref = pathlib.Path(t) / "ref.onnx"
+            shutil.copyfile(out / "democap-int8.onnx", ref)   # calibrated at the best percentile
+            choose = common + ["--choose-percentile-on", str(va), "--choose-every", "3"]
+            self.assertEqual(export.main(common + ["--scales-candidate", str(ref)]), 64)  # no choice
+            self.assertEqual(export.main(choose + ["--scales-candidate", str(pathlib.Path(t) / "x.onnx")]), 65)
+            self.assertEqual(export.main(choose + ["--percentiles", str(worst["percentile"]),
+                                                   "--scales-candidate", str(ref)]), 0)
+            report = json.loads((out / "democap-int8-calibration.json").read_text())
+            self.assertEqual([(r["percentile"], r["scales_from"]) for r in report["candidates"]],
+                             [(worst["percentile"], None), (None, str(ref))])
+            self.assertIsNone(report["chosen_percentile"])
+            self.assertEqual(report["chosen_scales_from"], str(ref))
+            self.assertAlmostEqual(report["candidates"][1]["score_mm"], best["score_mm"], places=3)
+            scaled = pathlib.Path(t) / "scaled"
+            self.assertEqual(export.main(["--checkpoint", str(run / "best.pt"), "--out", str(scaled),
+                                          "--calibration", str(tr), "--calibration-samples", "4",
+                                          "--scales-from", str(ref)]), 0)
+            self.assertEqual(export.sha256(scaled / "democap-int8.onnx"), export.sha256(out / "democap-int8.onnx"))
+            # A reference that is the int8 model being replaced is read as it was before the run:
+            # with the worst model at `out`, the better percentile replaces it first, and the
+            # scales candidate still scores the worst model's scales.
+            self.assertEqual(export.main(common + ["--calibration-percentile", str(worst["percentile"])]), 0)
+            self.assertEqual(export.main(choose + ["--percentiles", str(best["percentile"]),
+                                                   "--scales-candidate", str(out / "democap-int8.onnx")]), 0)
+            report = json.loads((out / "democap-int8-calibration.json").read_text())
+            self.assertEqual(report["chosen_percentile"], best["percentile"])
+            self.assertAlmostEqual(report["candidates"][1]["score_mm"], worst["score_mm"], places=3)
             self.assertEqual(export.sha256(out / "democap-int8.onnx"), kept)
             # A fixed-percentile export over it drops the report that no longer describes it.
             self.assertEqual(export.main(common + ["--calibration-percentile", "99.9"]), 0)
