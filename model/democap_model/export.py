@@ -411,6 +411,16 @@ def main(argv=None):
             if val.split != "val":
                 raise DataError(f"{args.choose_percentile_on}: the percentile is chosen on the val "
                                 f"split, not {val.split}")
+        # Every reference model is read before anything is written, so that a missing or
+        # corrupt one leaves the models at --out as they were.
+        from .quant import QuantError, read_qparams
+        for flag, refs in (("--scales-from", [args.scales_from] if args.scales_from else []),
+                           ("--scales-candidate", args.scales_candidate)):
+            for ref in refs:
+                try:
+                    read_qparams(ref)
+                except QuantError as e:
+                    raise DataError(f"{e} ({flag})") from None
         args.out.mkdir(parents=True, exist_ok=True)
         fp32 = args.out / f"{args.name}-fp32.onnx"
         int8 = args.out / f"{args.name}-int8.onnx"
