@@ -271,29 +271,28 @@ def choose_percentile(fp32: pathlib.Path, out: pathlib.Path, calibration_views: 
     rows, best = [], None
     todo = [(p, None) for p in percentiles] + [(None, r) for r in scales_candidates]
     with tempfile.TemporaryDirectory() as refs:
-        # The references are read from copies: one of them may be the int8 model at `out`
-        # (the shipped one, which the first better candidate replaces).
+        # The references (read and checked by `main` before anything is written) are read
+        # from copies: one of them may be the int8 model at `out` (the shipped one, which the
+        # first better candidate replaces).
         copies = {}
         for k, ref in enumerate(scales_candidates):
-            if not ref.is_file():
-                raise DataError(f"{ref}: no such int8 model (--scales-candidate)")
             copies[ref] = pathlib.Path(refs) / f"scales{k}.onnx"
             shutil.copyfile(ref, copies[ref])
         for k, (p, ref) in enumerate(todo):
-            row = _candidate(fp32, out, calibration_views, p, ref, copies.get(ref), val, every, k)
+            candidate = out.with_name(f"{out.stem}.c{k}.onnx")
+            row = _candidate(fp32, candidate, calibration_views, p, ref, copies.get(ref), val, every)
             rows.append(row)
             if best is None or row["score_mm"] < best["score_mm"]:
                 best = row
-                out.with_name(f"{out.stem}.c{k}.onnx").replace(out)
+                candidate.replace(out)
             else:
-                out.with_name(f"{out.stem}.c{k}.onnx").unlink(missing_ok=True)
+                candidate.unlink()
     return best, rows
 
 
-def _candidate(fp32, out, calibration_views, p, ref, ref_copy, val, every, k) -> dict:
-    """One candidate of `choose_percentile`, quantized to `<out stem>.c<k>.onnx` and scored
-    (the file is removed if scoring fails)."""
-    candidate = out.with_name(f"{out.stem}.c{k}.onnx")
+def _candidate(fp32, candidate, calibration_views, p, ref, ref_copy, val, every) -> dict:
+    """One candidate of `choose_percentile`, quantized to `candidate` and scored (the file is
+    removed if scoring fails)."""
     try:
         quantize_int8(fp32, candidate, calibration_views,
                       CALIBRATION_PERCENTILE if p is None else p, ref_copy)

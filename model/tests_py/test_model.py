@@ -497,13 +497,15 @@ class Training(unittest.TestCase):
             shutil.copyfile(out / "democap-int8.onnx", ref)   # calibrated at the best percentile
             choose = common + ["--choose-percentile-on", str(va), "--choose-every", "3"]
             self.assertEqual(export.main(common + ["--scales-candidate", str(ref)]), 64)  # no choice
-            before = {f.name: (export.sha256(f), f.stat().st_mtime_ns) for f in out.iterdir()}
+            def written():   # each file's content and time of writing
+                return {f.name: (export.sha256(f), f.stat().st_mtime_ns) for f in out.iterdir()}
+            before = written()
             self.assertEqual(export.main(choose + ["--scales-candidate", str(pathlib.Path(t) / "x.onnx")]), 65)
             corrupt = pathlib.Path(t) / "corrupt.onnx"
             corrupt.write_bytes(b"not a model")
             self.assertEqual(export.main(choose + ["--scales-candidate", str(corrupt)]), 65)
             self.assertEqual(export.main(common + ["--scales-from", str(corrupt)]), 65)
-            self.assertEqual({f.name: (export.sha256(f), f.stat().st_mtime_ns) for f in out.iterdir()}, before)   # nothing written
+            self.assertEqual(written(), before)   # nothing written
             self.assertEqual(export.main(choose + ["--percentiles", str(worst["percentile"]),
                                                    "--scales-candidate", str(ref)]), 0)
             report = json.loads((out / "democap-int8-calibration.json").read_text())
