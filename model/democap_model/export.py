@@ -26,6 +26,17 @@ shipped model (model/README.md): for the first, 99.99 over MinMax on 200 and on 
 99.9, 99.99, 99.999 and MinMax (0.35 mm on every 8th val sample, against 4.2, 1.1, 0.6 and
 0.6).
 
+Bias correction (`--bias-correction-frames`, default 64 of the calibration frames): after
+quantizing, each view's QLinearConv gets the bias that makes the simulated int8 network's mean
+pre-activation per channel the float network's on those frames (`quant.bias_correction`,
+layer by layer), and the model is quantized again with its activation scales kept
+(`correct_int8`). The views are mostly background, where the first convolution outputs a
+constant per channel whose rounding shifts every later map together: without it a 0.5 %
+change of that one layer's output scale moved val/32 by up to 10 mm, and each percentile sweep
+chose, in effect, that rounding (session 27); with it the shipped seventh cycle's int8 score
+on val/32 went from 171.64 to 169.78 mm (fp32 169.56) at the same scales. With
+`--choose-percentile-on` every candidate is scored both as quantized and corrected.
+
 Before quantizing, every Conv gets its own copy of its weight and bias (`unshare_conv_constants`):
 the body runs once per view with shared weights, and onnxruntime rounds a shared bias to int32
 once, at the first view's scales, so the back view read its biases at the wrong scale (found in
@@ -54,6 +65,9 @@ OPSET = 17
 MAX_BYTES = 10 * 1024 * 1024
 # Activation ranges at this percentile of the calibration frames' values (chosen on val).
 CALIBRATION_PERCENTILE = 99.9999
+# Calibration frames `quant.bias_correction` averages the int8 network's error over (session 28:
+# 64 frames took the shipped model's int8 - fp32 score on val/32 from 2.1 to 0.2 mm).
+BIAS_CORRECTION_FRAMES = 64
 
 
 def export_fp32(net: MarkersToPose, path: pathlib.Path):
@@ -192,9 +206,13 @@ def check_int8_biases(fp32_model, int8_model) -> float:
 
 
 def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray,
-                  percentile: float = CALIBRATION_PERCENTILE, scales_from: pathlib.Path | None = None):
+                  percentile: float = CALIBRATION_PERCENTILE, scales_from: pathlib.Path | None = None,
+                  correct: tuple[MarkersToPose, np.ndarray] | None = None):
     """`scales_from`: take the activation scales from this int8 model (`scale_overrides`)
-    rather than from the calibration; the calibration frames still run."""
+    rather than from the calibration; the calibration frames still run. `correct`: (the
+    network `fp32` was exported from, training views [N, 2, 1, 160, 160]): after quantizing,
+    give each view's QLinearConv the bias `quant.bias_correction` computes on those views at
+    the int8 model's scales, and quantize again with those scales kept."""
     import onnx
     if len(calibration_views) == 0:
         raise DataError("no calibration views: the int8 model needs training frames")
@@ -207,6 +225,35 @@ def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.n
         _quantize(unshared, out, calibration_views, percentile, overrides)
     finally:
         unshared.unlink(missing_ok=True)
+    if correct is not None:
+        correct_int8(fp32, out, out, calibration_views, *correct)
+    else:
+        check_int8(source, out)
+
+
+def correct_int8(fp32: pathlib.Path, int8: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray,
+                 net: MarkersToPose, correction_views: np.ndarray):
+    """`int8` quantized again to `out` (which may be `int8`) with its activation scales and
+    each view's biases from `quant.bias_correction` on `correction_views` [N, 2, 1, 160, 160]
+    (`corrected_source`). Every activation scale is fixed, so the calibration frames only run."""
+    import onnx
+    source = onnx.load(str(fp32))
+    overrides = scale_overrides(source, int8)
+    unshare_conv_constants(source)
+    source = corrected_source(source, int8, net, correction_views)
+    unshared = out.with_name(out.stem + ".unshared.onnx")
+    onnx.save(source, str(unshared))
+    try:
+        _quantize(unshared, out, calibration_views, CALIBRATION_PERCENTILE, overrides)
+    finally:
+        unshared.unlink(missing_ok=True)
+    check_int8(source, out)
+
+
+def check_int8(source, out: pathlib.Path):
+    """The int8 model at `out`, quantized from `source`, is what tract runs as int8: no
+    com.microsoft op, no float convolution, each bias at its own node's scales."""
+    import onnx
     model = onnx.load(str(out))
     bad = sorted({n.op_type for n in model.graph.node if n.domain not in ("", "ai.onnx")})
     if bad:
@@ -218,6 +265,33 @@ def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.n
     if worst > 1.0:
         raise RuntimeError(f"{out}: a convolution's int32 bias is {worst:.0f} steps from its float "
                            "bias at that node's own scales")
+
+
+def corrected_source(source, int8: pathlib.Path, net: MarkersToPose, views: np.ndarray):
+    """`source` (the fp32 graph with every Conv's constants its own, `unshare_conv_constants`;
+    changed in place and returned) with each view branch's Conv bias replaced by
+    `quant.bias_correction`'s for the scales of `int8`, computed on `views`."""
+    from onnx import numpy_helper
+
+    from .quant import FLOAT_CONV_NAME, QuantError, bias_correction, layer_branches, read_qparams, to_plain
+    try:
+        params = read_qparams(int8)
+        biases = bias_correction(to_plain(net), params,
+                                 torch.from_numpy(views).reshape(-1, 2, VIEW_SIZE, VIEW_SIZE))
+        layers = layer_branches(source.graph.node, "Conv", FLOAT_CONV_NAME, "the export")
+    except QuantError as e:
+        raise DataError(f"bias correction: {e}") from None
+    if len(layers) != len(biases):
+        raise RuntimeError(f"bias correction: {len(biases)} layers for a graph of {len(layers)}")
+    inits = {i.name: i for i in source.graph.initializer}
+    for (stem, branches), bias in zip(layers.items(), biases):
+        for b, conv in branches.items():
+            name = conv.input[2]
+            old = numpy_helper.to_array(inits[name])
+            if old.shape != tuple(bias[b].shape):
+                raise RuntimeError(f"bias correction: {conv.name}: bias {old.shape}, corrected {tuple(bias[b].shape)}")
+            inits[name].CopyFrom(numpy_helper.from_array(bias[b].numpy().astype(np.float32), name))
+    return source
 
 
 def _quantize(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray, percentile: float,
@@ -258,12 +332,15 @@ def int8_val_score(int8: pathlib.Path, val: Dataset, every: int) -> dict:
 
 def choose_percentile(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.ndarray,
                       percentiles: list[float], val: Dataset, every: int,
-                      scales_candidates: list[pathlib.Path] = ()) -> tuple[dict, list[dict]]:
+                      scales_candidates: list[pathlib.Path] = (),
+                      correct: tuple[MarkersToPose, np.ndarray] | None = None) -> tuple[dict, list[dict]]:
     """Quantizes `fp32` at each percentile, and with the activation scales of each of
     `scales_candidates` (int8 models of the same network, `scale_overrides`), scores each on
-    `val`, and leaves the best at `out`. Returns the chosen row and one row per candidate: its
-    percentile (None for a scales candidate), its `scales_from` (None for a percentile) and
-    its scores. On a tie the first listed wins: the percentiles, then the scales candidates."""
+    `val`, and leaves the best at `out`; with `correct` (`quantize_int8`), each of those also
+    bias-corrected at its scales (`correct_int8`), scored as one more candidate. Returns the
+    chosen row and one row per candidate: its percentile (None for a scales candidate), its
+    `scales_from` (None for a percentile), `bias_correction` and its scores. On a tie the
+    first listed wins: the percentiles, then the scales candidates, each uncorrected first."""
     if not percentiles and not scales_candidates:
         raise DataError("no candidate percentiles")
     import shutil
@@ -279,31 +356,38 @@ def choose_percentile(fp32: pathlib.Path, out: pathlib.Path, calibration_views: 
             copies[ref] = pathlib.Path(refs) / f"scales{k}.onnx"
             shutil.copyfile(ref, copies[ref])
         for k, (p, ref) in enumerate(todo):
-            candidate = out.with_name(f"{out.stem}.c{k}.onnx")
-            row = _candidate(fp32, candidate, calibration_views, p, ref, copies.get(ref), val, every)
-            rows.append(row)
-            if best is None or row["score_mm"] < best["score_mm"]:
-                best = row
-                candidate.replace(out)
-            else:
-                candidate.unlink()
+            plain = out.with_name(f"{out.stem}.c{k}.onnx")
+            variants = [(plain, None)]
+            if correct is not None:
+                variants.append((out.with_name(f"{out.stem}.c{k}b.onnx"), plain))
+            try:
+                for candidate, corrects in variants:
+                    row = _candidate(fp32, candidate, calibration_views, p, ref, copies.get(ref),
+                                     val, every, corrects, correct)
+                    rows.append(row)
+                    if best is None or row["score_mm"] < best["score_mm"]:
+                        best = row
+                        shutil.copyfile(candidate, out)
+            finally:
+                for candidate, _ in variants:
+                    candidate.unlink(missing_ok=True)
     return best, rows
 
 
-def _candidate(fp32, candidate, calibration_views, p, ref, ref_copy, val, every) -> dict:
-    """One candidate of `choose_percentile`, quantized to `candidate` and scored (the file is
-    removed if scoring fails)."""
-    try:
+def _candidate(fp32, candidate, calibration_views, p, ref, ref_copy, val, every, corrects, correct) -> dict:
+    """One candidate of `choose_percentile`, quantized to `candidate` (or, with `corrects`,
+    the candidate at that path bias-corrected) and scored."""
+    if corrects is None:
         quantize_int8(fp32, candidate, calibration_views,
                       CALIBRATION_PERCENTILE if p is None else p, ref_copy)
-        row = {"percentile": p, "scales_from": None if ref is None else str(ref),
-               **int8_val_score(candidate, val, every)}
-    except BaseException:
-        candidate.unlink(missing_ok=True)
-        raise
-    what = f"percentile {p}" if ref is None else f"the scales of {ref}"
+    else:
+        correct_int8(fp32, corrects, candidate, calibration_views, *correct)
+    row = {"percentile": p, "scales_from": None if ref is None else str(ref),
+           "bias_correction": corrects is not None, **int8_val_score(candidate, val, every)}
+    what = (f"percentile {p}" if ref is None else f"the scales of {ref}") + \
+        (", bias-corrected" if corrects is not None else "")
     print(f"export: {what}: MPJPE {row['mpjpe_mm']:.2f} mm, "
-          f"MPMPE {row.get('mpmpe_mm', float('nan')):.2f} mm on {row['samples']} val samples")
+          f"MPMPE {row.get('mpmpe_mm', float('nan')):.2f} mm on {row['samples']} val samples", flush=True)
     return row
 
 
@@ -362,6 +446,10 @@ def main(argv=None):
                     help="with --choose-percentile-on: also try the activation scales of this int8 "
                          "model of the same network (e.g. the shipped one, for its continued run); "
                          "may be given more than once")
+    ap.add_argument("--bias-correction-frames", type=int, default=BIAS_CORRECTION_FRAMES,
+                    help="correct the int8 model's biases on this many of the calibration frames (at most all) "
+                         "(quant.bias_correction; with --choose-percentile-on each candidate is "
+                         "scored with and without); 0: no correction")
     ap.add_argument("--scales-from", type=pathlib.Path,
                     help="an int8 model of the same network whose activation scales the int8 export "
                          "keeps (for a --qat run: the calibration model it was fine-tuned with)")
@@ -389,6 +477,10 @@ def main(argv=None):
         if not 50.0 < p <= 100.0:
             print(f"export: a calibration percentile must be in (50, 100], got {p}", file=sys.stderr)
             return 64
+    if args.bias_correction_frames < 0:
+        print(f"export: --bias-correction-frames must be 0 or more, got {args.bias_correction_frames}",
+              file=sys.stderr)
+        return 64
     if args.choose_every < 1:
         print(f"export: --choose-every must be at least 1, got {args.choose_every}", file=sys.stderr)
         return 64
@@ -428,19 +520,26 @@ def main(argv=None):
         idx = rng.choice(len(ds), size=min(args.calibration_samples, len(ds)), replace=False)
         views = ds.render_samples(np.sort(idx))[0].numpy().reshape(-1, 2, 1, VIEW_SIZE, VIEW_SIZE)
         report = args.out / f"{args.name}-int8-calibration.json"
+        # The correction's frames: spread over the calibration frames (sorted by sample, so by clip).
+        n_correct = min(args.bias_correction_frames, len(views))
+        correct = (net, views[np.linspace(0, len(views) - 1, n_correct).round().astype(int)]) \
+            if n_correct else None
         if args.choose_percentile_on is None:
-            quantize_int8(fp32, int8, views, args.calibration_percentile, args.scales_from)
+            quantize_int8(fp32, int8, views, args.calibration_percentile, args.scales_from, correct)
             report.unlink(missing_ok=True)   # a chosen percentile's scores, no longer this model's
         else:
             chosen, rows = choose_percentile(fp32, int8, views, percentiles, val, args.choose_every,
-                                             args.scales_candidate)
+                                             args.scales_candidate, correct)
             report.write_text(json.dumps({
                 "checkpoint": str(args.checkpoint), "val": str(args.choose_percentile_on),
                 "every": args.choose_every, "samples": rows[0]["samples"],
-                "calibration_samples": len(views), "chosen_percentile": chosen["percentile"],
-                "chosen_scales_from": chosen["scales_from"], "candidates": rows}, indent=1) + "\n")
+                "calibration_samples": len(views), "bias_correction_frames": n_correct,
+                "chosen_percentile": chosen["percentile"], "chosen_scales_from": chosen["scales_from"],
+                "chosen_bias_correction": chosen["bias_correction"], "candidates": rows}, indent=1) + "\n")
             what = (f"percentile {chosen['percentile']}" if chosen["scales_from"] is None
                     else f"the scales of {chosen['scales_from']}")
+            if chosen["bias_correction"]:
+                what += ", bias-corrected,"
             print(f"{report}: {what} chosen")
         # The per-view branches, for the two views on two threads (split_views.py).
         branches = split_views.split(fp32) + split_views.split(int8)

@@ -1,5 +1,5 @@
 """The int8 graph's rounding, simulated in PyTorch, for quantization-aware fine-tuning (`train
---qat`).
+--qat`) and for the export's bias correction (`bias_correction`, `export.py`).
 
 Why: the BatchNorm network (`--norm`, folded at export; runs/bn-stage2) is 2.7 mm better than
 the shipped plain network in fp32 on val/8 (84.8 against 87.5 mm) but loses 5.6 mm in int8
@@ -66,6 +66,11 @@ class QConv2d(nn.Conv2d):
         self.q = {k: t(k) for k in ("x_scale", "x_zero", "y_scale", "y_zero")}
         self.branches = len(params["x_scale"])
         self.relu = relu
+        # Per view branch [views, C]: the int8 graph's own bias of each view's QLinearConv
+        # (`bias_correction`); None: the module's shared bias.
+        self.view_bias: torch.Tensor | None = None
+        # A list to append the pre-activations (before the ReLU and the output rounding) to.
+        self.capture: list | None = None
 
     def _per_view(self, t: torch.Tensor, scale: torch.Tensor, zero: torch.Tensor):
         v = self.branches
@@ -82,10 +87,12 @@ class QConv2d(nn.Conv2d):
         # The int32 bias, in steps of each view's input scale times the weight scale (coarse
         # where a layer's input is dead and its calibrated scale falls back to 1).
         steps = self.q["x_scale"].to(x.device).view(-1, 1) * w_scale
-        bias = self.bias.unsqueeze(0)
+        bias = self.bias.unsqueeze(0) if self.view_bias is None else self.view_bias.to(x.device)
         bq = bias + (torch.round(bias / steps) * steps - bias).detach()
         v = self.branches
         y = (y.reshape(y.shape[0] // v, v, *y.shape[1:]) + bq.view(1, v, -1, 1, 1)).reshape(y.shape)
+        if self.capture is not None:
+            self.capture.append(y)
         if self.relu:
             y = torch.relu(y)
         return self._per_view(y, self.q["y_scale"], self.q["y_zero"])
@@ -188,6 +195,52 @@ def attach(net: MarkersToPose, params: list[dict]) -> MarkersToPose:
         conv.__class__ = QConv2d
         conv.setup(p, relu)
     return net
+
+
+def bias_correction(plain: MarkersToPose, params: list[dict], views: torch.Tensor,
+                    batch: int = 16) -> list[torch.Tensor]:
+    """Empirical bias correction (Nagel et al., "Data-Free Quantization Through Weight
+    Equalization and Bias Correction", ICCV 2019, Sect. 4.2, with data): per convolution of
+    the body in forward order, each view branch's bias for the int8 graph, such that the
+    simulated int8 network (`attach`, with `params`' scales) has, on `views` [N, 2, 160, 160],
+    the float network's mean pre-activation per output channel. Each layer is corrected with
+    every earlier one already corrected, so a layer also absorbs the mean error of its
+    input's rounding. Why: the views are mostly background (0), where the first convolution
+    outputs ReLU(bias) per channel, and how that constant falls on the uint8 grid shifts
+    every later map together; a 0.5 % change of that one layer's output scale moved the
+    int8 network's val score by up to 10 mm (model/README.md, session 27). Returns one
+    [views, C] tensor per layer; `plain` is left as it was."""
+    import copy
+    if len(views) == 0:
+        raise QuantError("bias correction needs calibration views")
+    sim = attach(copy.deepcopy(plain).eval(), params)
+    paths = list(conv_relus(plain))
+    floats = [plain.get_submodule(p) for p in paths]
+    quants = [sim.get_submodule(p) for p in paths]
+    v = plain.cfg.views
+    for q in quants:
+        q.view_bias = q.bias.detach().unsqueeze(0).expand(v, -1).clone()
+    grabbed: list = []
+    with torch.no_grad():
+        for f, q in zip(floats, quants):
+            hook = f.register_forward_hook(lambda _m, _i, out: grabbed.append(out))
+            q.capture = grabbed
+            total = torch.zeros_like(q.view_bias, dtype=torch.float64)
+            try:
+                for k in range(0, len(views), batch):
+                    part = views[k:k + batch]
+                    grabbed.clear()
+                    plain(part)
+                    sim(part)
+                    ref, got = grabbed
+                    err = (got - ref).double()
+                    total += err.reshape(-1, v, *err.shape[1:]).sum(dim=(0, 3, 4))
+            finally:
+                hook.remove()
+                q.capture = None
+            pixels = len(views) * ref.shape[2] * ref.shape[3]
+            q.view_bias = q.view_bias - (total / pixels).float()
+    return [q.view_bias.clone() for q in quants]
 
 
 def to_plain(net: MarkersToPose) -> MarkersToPose:

@@ -442,9 +442,11 @@ class Training(unittest.TestCase):
         with tempfile.TemporaryDirectory() as t:
             tr, va, run = train_tiny(self, t, "run", 2)
             out = pathlib.Path(t) / "out"
+            # Without bias correction first (the candidates with it are at the end).
             common = ["--checkpoint", str(run / "best.pt"), "--out", str(out), "--calibration", str(tr),
-                      "--calibration-samples", "4"]
+                      "--calibration-samples", "4", "--bias-correction-frames", "0"]
             # Bad settings are refused before anything is written.
+            self.assertEqual(export.main(common + ["--bias-correction-frames", "-1"]), 64)
             self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
                                                    "--calibration-percentile", "99.9"]), 64)
             self.assertEqual(export.main(common + ["--choose-percentile-on", str(va),
@@ -478,7 +480,8 @@ class Training(unittest.TestCase):
             fixed = pathlib.Path(t) / "fixed"
             self.assertEqual(export.main(["--checkpoint", str(run / "best.pt"), "--out", str(fixed),
                                           "--calibration", str(tr), "--calibration-samples", "4",
-                                          "--calibration-percentile", str(best["percentile"])]), 0)
+                                          "--calibration-percentile", str(best["percentile"]),
+                                          "--bias-correction-frames", "0"]), 0)
             self.assertEqual(export.sha256(fixed / "democap-int8.onnx"), export.sha256(out / "democap-int8.onnx"))
             self.assertEqual(sorted(p.name for p in out.glob("*.onnx")),   # no candidate left behind
                              ["democap-fp32.onnx", "democap-fp32.view0.onnx", "democap-fp32.view1.onnx",
@@ -517,7 +520,7 @@ class Training(unittest.TestCase):
             scaled = pathlib.Path(t) / "scaled"
             self.assertEqual(export.main(["--checkpoint", str(run / "best.pt"), "--out", str(scaled),
                                           "--calibration", str(tr), "--calibration-samples", "4",
-                                          "--scales-from", str(ref)]), 0)
+                                          "--scales-from", str(ref), "--bias-correction-frames", "0"]), 0)
             self.assertEqual(export.sha256(scaled / "democap-int8.onnx"), export.sha256(out / "democap-int8.onnx"))
             # A reference that is the int8 model being replaced is read as it was before the run:
             # with the worst model at `out`, the better percentile replaces it first, and the
@@ -532,6 +535,31 @@ class Training(unittest.TestCase):
             # A fixed-percentile export over it drops the report that no longer describes it.
             self.assertEqual(export.main(common + ["--calibration-percentile", "99.9"]), 0)
             self.assertFalse((out / "democap-int8-calibration.json").exists())
+            # With bias correction (the default, on at most all the calibration frames), each
+            # candidate is scored as it is and corrected at its own scales; the chosen one is
+            # what a fixed export with the same settings writes.
+            corrected = common[:-2] + ["--choose-percentile-on", str(va), "--choose-every", "3"]
+            self.assertEqual(export.main(corrected + ["--percentiles", "60,100"]), 0)
+            report = json.loads((out / "democap-int8-calibration.json").read_text())
+            self.assertEqual(report["bias_correction_frames"], 4)
+            rows = report["candidates"]
+            self.assertEqual([(r["percentile"], r["bias_correction"]) for r in rows],
+                             [(60.0, False), (60.0, True), (100.0, False), (100.0, True)])
+            self.assertEqual([r["score_mm"] for r in rows[0::2]],   # as scored uncorrected (100, 60) above
+                             [r["score_mm"] for r in again["candidates"]][::-1])
+            self.assertNotEqual(rows[0]["score_mm"], rows[1]["score_mm"])
+            best = min(rows, key=lambda r: r["score_mm"])
+            self.assertEqual((report["chosen_percentile"], report["chosen_bias_correction"]),
+                             (best["percentile"], best["bias_correction"]))
+            fixed = pathlib.Path(t) / "fixed-corrected"
+            self.assertEqual(export.main(["--checkpoint", str(run / "best.pt"), "--out", str(fixed),
+                                          "--calibration", str(tr), "--calibration-samples", "4",
+                                          "--calibration-percentile", str(best["percentile"]),
+                                          "--bias-correction-frames", "4" if best["bias_correction"] else "0"]), 0)
+            self.assertEqual(export.sha256(fixed / "democap-int8.onnx"), export.sha256(out / "democap-int8.onnx"))
+            self.assertEqual(sorted(p.name for p in out.glob("*.onnx")),   # no candidate left behind
+                             ["democap-fp32.onnx", "democap-fp32.view0.onnx", "democap-fp32.view1.onnx",
+                              "democap-int8.onnx", "democap-int8.view0.onnx", "democap-int8.view1.onnx"])
 
     def test_a_batchnorm_network_trains_and_exports_as_the_plain_chain(self):
         from democap_model import export, train
@@ -835,6 +863,88 @@ class Quant(unittest.TestCase):
                 export.quantize_int8(d / "f.onnx", d / "x.onnx", views, scales_from=d / "w12-int8.onnx")
             with self.assertRaisesRegex(DataError, "no such int8 model"):
                 export.quantize_int8(d / "f.onnx", d / "x.onnx", views, scales_from=d / "none.onnx")
+
+    def test_bias_correction_centres_each_layers_int8_error(self):
+        import copy
+        import onnx
+        from democap_model import export, predict, quant
+        torch.manual_seed(8)
+        bn = MarkersToPose(NetConfig(width=8, norm=True))
+        with torch.no_grad():   # a trained network's statistics, and biases that matter
+            for m in bn.modules():
+                if isinstance(m, torch.nn.BatchNorm2d):
+                    m.running_mean.uniform_(-0.2, 0.2)
+                    m.running_var.uniform_(0.5, 2.0)
+                    m.bias.uniform_(-0.3, 0.3)
+        bn.eval()
+        gen = torch.Generator().manual_seed(9)
+        views = torch.rand(10, 2, 160, 160, generator=gen) * (torch.rand(10, 2, 160, 160, generator=gen) > 0.96)
+        plain = quant.to_plain(bn)
+        before = [m.bias.clone() for m in plain.modules() if isinstance(m, torch.nn.Conv2d)]
+
+        def mean_errors(params, biases, frames):
+            """Per layer, the worst channel's mean int8 - float pre-activation on `frames`."""
+            sim = quant.attach(copy.deepcopy(plain), params)
+            paths = list(quant.conv_relus(plain))
+            got, ref = [], []
+            hooks = [plain.get_submodule(p).register_forward_hook(lambda _m, _i, o: ref.append(o))
+                     for p in paths]
+            for k, p in enumerate(paths):
+                q = sim.get_submodule(p)
+                q.capture = got
+                if biases is not None:
+                    q.view_bias = biases[k]
+            with torch.no_grad():
+                plain(frames)
+                sim(frames)
+            for h in hooks:
+                h.remove()
+            return [float((g - r).reshape(-1, 2, *r.shape[1:]).mean(dim=(0, 3, 4)).abs().max())
+                    for g, r in zip(got, ref)]
+
+        with tempfile.TemporaryDirectory() as t:
+            d = pathlib.Path(t)
+            export.export_fp32(plain, d / "f.onnx")
+            cal = views[:6].numpy().reshape(-1, 2, 1, 160, 160)
+            export.quantize_int8(d / "f.onnx", d / "q.onnx", cal, 99.99)
+            params = quant.read_qparams(d / "q.onnx")
+            biases = quant.bias_correction(plain, params, views[:6], batch=4)
+            self.assertEqual([tuple(b.shape) for b in biases], [(2, p["weight_shape"][0]) for p in params])
+            # The float network is left as it was.
+            after = [m.bias for m in plain.modules() if isinstance(m, torch.nn.Conv2d)]
+            self.assertTrue(all(torch.equal(a, b) for a, b in zip(before, after)))
+            # On the frames it was computed on, every layer's mean error per channel is gone
+            # but for the int32 rounding of the corrected bias (half a step of input scale x
+            # weight scale); uncorrected, the errors are far larger.
+            raw = mean_errors(params, None, views[:6])
+            fixed = mean_errors(params, biases, views[:6])
+            steps = [max(p["x_scale"]) * float(plain.get_submodule(k).weight.detach().abs().max()) / 127.0
+                     for k, p in zip(quant.conv_relus(plain), params)]
+            for layer, (e, step) in enumerate(zip(fixed, steps)):
+                self.assertLessEqual(e, step / 2 + 1e-5, layer)
+            self.assertGreater(max(raw), 20 * max(fixed), (raw, fixed))
+            # On frames it never saw, the correction still shrinks the error of the int8 model
+            # as exported: quantize_int8's `correct` writes those biases into its QLinearConvs,
+            # at the uncorrected model's scales.
+            export.quantize_int8(d / "f.onnx", d / "qc.onnx", cal, 99.99,
+                                 correct=(plain, views[:6].numpy().reshape(-1, 2, 1, 160, 160)))
+            keys = ("x_scale", "x_zero", "y_scale", "y_zero")
+            self.assertEqual([[p[k] for k in keys] for p in quant.read_qparams(d / "qc.onnx")],
+                             [[p[k] for k in keys] for p in params])
+            self.assertGreater(export.check_int8_biases(onnx.load(str(d / "f.onnx")),
+                                                        onnx.load(str(d / "qc.onnx"))), 1.0)
+            held = views[6:]
+            with torch.no_grad():
+                truth = plain(held)["keypoints"].numpy()
+
+            def output_error(path):
+                sess = predict.session(path)
+                out = np.stack([sess.run(None, {"views": v.numpy().reshape(2, 1, 160, 160)})[0]
+                                for v in held])
+                return float(np.abs(out - truth).mean())
+            self.assertLess(output_error(d / "qc.onnx"), output_error(d / "q.onnx"))
+            with self.assertRaisesRegex(quant.QuantError, "calibration views"):
+                quant.bias_correction(plain, params, views[:0])
 
     def test_quantization_aware_fine_tuning_trains_and_exports(self):
         from democap_model import export, quant, train
