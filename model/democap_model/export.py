@@ -219,12 +219,7 @@ def quantize_int8(fp32: pathlib.Path, out: pathlib.Path, calibration_views: np.n
     source = onnx.load(str(fp32))
     overrides = scale_overrides(source, scales_from) if scales_from is not None else None
     unshare_conv_constants(source)
-    unshared = out.with_name(out.stem + ".unshared.onnx")
-    onnx.save(source, str(unshared))
-    try:
-        _quantize(unshared, out, calibration_views, percentile, overrides)
-    finally:
-        unshared.unlink(missing_ok=True)
+    _quantize_source(source, out, calibration_views, percentile, overrides)
     if correct is not None:
         correct_int8(fp32, out, out, calibration_views, *correct)
     else:
@@ -241,13 +236,20 @@ def correct_int8(fp32: pathlib.Path, int8: pathlib.Path, out: pathlib.Path, cali
     overrides = scale_overrides(source, int8)
     unshare_conv_constants(source)
     source = corrected_source(source, int8, net, correction_views)
+    _quantize_source(source, out, calibration_views, CALIBRATION_PERCENTILE, overrides)
+    check_int8(source, out)
+
+
+def _quantize_source(source, out: pathlib.Path, calibration_views: np.ndarray, percentile: float,
+                     overrides: dict | None):
+    """`_quantize` of the graph `source` (saved beside `out` for onnxruntime, then removed)."""
+    import onnx
     unshared = out.with_name(out.stem + ".unshared.onnx")
     onnx.save(source, str(unshared))
     try:
-        _quantize(unshared, out, calibration_views, CALIBRATION_PERCENTILE, overrides)
+        _quantize(unshared, out, calibration_views, percentile, overrides)
     finally:
         unshared.unlink(missing_ok=True)
-    check_int8(source, out)
 
 
 def check_int8(source, out: pathlib.Path):

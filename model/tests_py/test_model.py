@@ -699,20 +699,26 @@ class Widen(unittest.TestCase):
             wide.load_state_dict(state["model"])
 
 
+def trained_like_batchnorm_net() -> MarkersToPose:
+    """A width-8 BatchNorm network in eval mode with the running statistics and biases a
+    trained one would have (uses the caller's torch seed)."""
+    bn = MarkersToPose(NetConfig(width=8, norm=True))
+    with torch.no_grad():
+        for m in bn.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.2, 0.2)
+                m.running_var.uniform_(0.5, 2.0)
+                m.bias.uniform_(-0.3, 0.3)
+    return bn.eval()
+
+
 class Quant(unittest.TestCase):
     def test_the_int8_simulation_computes_the_int8_graphs_integer_arithmetic(self):
         from democap_model import export, quant
         import onnx
         import onnxruntime as ort
         torch.manual_seed(3)
-        bn = MarkersToPose(NetConfig(width=8, norm=True))
-        with torch.no_grad():   # running statistics a trained network would have
-            for m in bn.modules():
-                if isinstance(m, torch.nn.BatchNorm2d):
-                    m.running_mean.uniform_(-0.2, 0.2)
-                    m.running_var.uniform_(0.5, 2.0)
-                    m.bias.uniform_(-0.3, 0.3)
-        bn.eval()
+        bn = trained_like_batchnorm_net()
         gen = torch.Generator().manual_seed(4)
         views = torch.rand(8, 2, 160, 160, generator=gen) * (torch.rand(8, 2, 160, 160, generator=gen) > 0.96)
         views[:, 1] *= 0.7
@@ -869,14 +875,7 @@ class Quant(unittest.TestCase):
         import onnx
         from democap_model import export, predict, quant
         torch.manual_seed(8)
-        bn = MarkersToPose(NetConfig(width=8, norm=True))
-        with torch.no_grad():   # a trained network's statistics, and biases that matter
-            for m in bn.modules():
-                if isinstance(m, torch.nn.BatchNorm2d):
-                    m.running_mean.uniform_(-0.2, 0.2)
-                    m.running_var.uniform_(0.5, 2.0)
-                    m.bias.uniform_(-0.3, 0.3)
-        bn.eval()
+        bn = trained_like_batchnorm_net()
         gen = torch.Generator().manual_seed(9)
         views = torch.rand(10, 2, 160, 160, generator=gen) * (torch.rand(10, 2, 160, 160, generator=gen) > 0.96)
         plain = quant.to_plain(bn)
