@@ -218,28 +218,45 @@ def bias_correction(plain: MarkersToPose, params: list[dict], views: torch.Tenso
     floats = [plain.get_submodule(p) for p in paths]
     quants = [sim.get_submodule(p) for p in paths]
     v = plain.cfg.views
+
+    def channel_sums(out: torch.Tensor) -> torch.Tensor:
+        """[views, C]: a layer's pre-activations summed over frames and pixels, per view
+        branch and channel."""
+        return out.double().reshape(-1, v, *out.shape[1:]).sum(dim=(0, 3, 4))
+
     for q in quants:
         q.view_bias = q.bias.detach().unsqueeze(0).expand(v, -1).clone()
-    grabbed: list = []
+    pixels = [0] * len(paths)
+    ref_sums = [torch.zeros_like(q.view_bias, dtype=torch.float64) for q in quants]
     with torch.no_grad():
-        for f, q in zip(floats, quants):
-            hook = f.register_forward_hook(lambda _m, _i, out: grabbed.append(out))
+        # The float network's pre-activations do not depend on the correction: one pass
+        # over the views sums every layer's.
+        def summer(k: int):
+            def hook(_m, _i, out):
+                ref_sums[k] += channel_sums(out)  # returns None: the output stays as it was
+            return hook
+        hooks = [f.register_forward_hook(summer(k)) for k, f in enumerate(floats)]
+        try:
+            for k in range(0, len(views), batch):
+                plain(views[k:k + batch])
+        finally:
+            for h in hooks:
+                h.remove()
+        # The int8 network's, per layer in forward order, with every earlier layer corrected.
+        grabbed: list = []
+        for layer, q in enumerate(quants):
             q.capture = grabbed
-            total = torch.zeros_like(q.view_bias, dtype=torch.float64)
+            got_sum = torch.zeros_like(ref_sums[layer])
             try:
                 for k in range(0, len(views), batch):
-                    part = views[k:k + batch]
                     grabbed.clear()
-                    plain(part)
-                    sim(part)
-                    ref, got = grabbed
-                    err = (got - ref).double()
-                    total += err.reshape(-1, v, *err.shape[1:]).sum(dim=(0, 3, 4))
+                    sim(views[k:k + batch])
+                    (got,) = grabbed
+                    got_sum += channel_sums(got)
+                    pixels[layer] += got.shape[0] // v * got.shape[2] * got.shape[3]
             finally:
-                hook.remove()
                 q.capture = None
-            pixels = len(views) * ref.shape[2] * ref.shape[3]
-            q.view_bias = q.view_bias - (total / pixels).float()
+            q.view_bias = q.view_bias - ((got_sum - ref_sums[layer]) / pixels[layer]).float()
     return [q.view_bias.clone() for q in quants]
 
 
