@@ -226,7 +226,6 @@ def bias_correction(plain: MarkersToPose, params: list[dict], views: torch.Tenso
 
     for q in quants:
         q.view_bias = q.bias.detach().unsqueeze(0).expand(v, -1).clone()
-    pixels = [0] * len(paths)
     ref_sums = [torch.zeros_like(q.view_bias, dtype=torch.float64) for q in quants]
     with torch.no_grad():
         # The float network's pre-activations do not depend on the correction: one pass
@@ -253,10 +252,10 @@ def bias_correction(plain: MarkersToPose, params: list[dict], views: torch.Tenso
                     sim(views[k:k + batch])
                     (got,) = grabbed
                     got_sum += channel_sums(got)
-                    pixels[layer] += got.shape[0] // v * got.shape[2] * got.shape[3]
             finally:
                 q.capture = None
-            q.view_bias = q.view_bias - ((got_sum - ref_sums[layer]) / pixels[layer]).float()
+            pixels = len(views) * got.shape[2] * got.shape[3]
+            q.view_bias = q.view_bias - ((got_sum - ref_sums[layer]) / pixels).float()
     return [q.view_bias.clone() for q in quants]
 
 
