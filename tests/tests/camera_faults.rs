@@ -132,22 +132,18 @@ fn a_failing_model_call_is_flagged_counted_and_the_loop_goes_on() {
 fn a_camera_unplugged_mid_run_is_lost_then_rejoins_without_a_restart() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     const SETS: u64 = 180;
-    // frames; camera 2 lost (status 4) and ok (status 0) before and after; camera 0 ok.
-    let seen = Arc::new(Mutex::new((0u64, 0u64, [0u64; 2], 0u64, false)));
+    const GONE_NANOS: u64 = 2_000_000_000;
+    // Per received frame: its trigger (host monotonic ns), camera 2's status and markers,
+    // camera 0's status.
+    let seen = Arc::new(Mutex::new(Vec::<(u64, u8, u8, u8)>::new()));
     let c = seen.clone();
     let (port, receiver) = receive(move |d| {
         let status = |id: u8| d.frame.cameras.iter().find(|c| c.camera_id == id);
-        let mut n = c.lock().unwrap();
-        n.0 += 1;
-        if status(2).is_some_and(|c| c.status == 4) {
-            n.1 += 1;
-            n.4 = true;
-        }
-        if status(2).is_some_and(|c| c.status == 0 && c.observations > 0) {
-            let after = n.4 as usize;
-            n.2[after] += 1;
-        }
-        n.3 += status(0).is_some_and(|c| c.status == 0) as u64;
+        let (s2, o2) = status(2).map_or((255, 0), |c| (c.status, c.observations));
+        let s0 = status(0).map_or(255, |c| c.status);
+        c.lock()
+            .unwrap()
+            .push((d.frame.stamps.trigger_nanos, s2, o2, s0));
     });
     let args = RunArgs {
         frames: Some(SETS),
@@ -156,28 +152,57 @@ fn a_camera_unplugged_mid_run_is_lost_then_rejoins_without_a_restart() {
         http: "off".into(),
         discovery: "off".into(),
         set_deadline_ms: Some(200.0),
-        // Camera 2 is unplugged after 30 frames and comes back 2 s later (~60 sets at 30 Hz).
+        // Camera 2 is unplugged after 30 frames and comes back 2 s later (wall clock, as a
+        // real unplug: ~60 sets at 30 Hz, fewer where the machine renders the rig slower).
         sim_fault: vec!["cam2:unplug@30+2000".into()],
         status_interval_secs: 0.5,
         ..RunArgs::default()
     };
     let report = democap::run::run_with_report(&args).unwrap();
     receiver.join().unwrap();
-    let (frames, lost, ok2, ok0, _) = *seen.lock().unwrap();
+    let mut seen = seen.lock().unwrap().clone();
+    seen.sort_by_key(|f| f.0);
+    let frames = seen.len() as u64;
+    let is_lost = |f: &(u64, u8, u8, u8)| f.1 == 4;
+    let is_ok = |f: &(u64, u8, u8, u8)| f.1 == 0 && f.2 > 0;
+    let lost = seen.iter().filter(|f| is_lost(f)).count() as u64;
+    let first_lost = seen.iter().position(is_lost);
+    let back = first_lost.and_then(|i| seen[i..].iter().position(is_ok).map(|j| i + j));
+    let ok_before = seen[..first_lost.unwrap_or(0)]
+        .iter()
+        .filter(|f| is_ok(f))
+        .count();
+    let ok_after = back.map_or(0, |b| seen[b..].iter().filter(|f| is_ok(f)).count());
+    let ok0 = seen.iter().filter(|f| f.3 == 0).count() as u64;
     println!(
-        "{:#?}\nreceived {frames}: camera 2 lost in {lost}, ok before {} and after {}, camera 0 ok in {ok0}",
-        report.state_changes, ok2[0], ok2[1]
+        "{:#?}\nreceived {frames}: camera 2 lost in {lost} (from frame {first_lost:?}, back at {back:?}), ok before {ok_before} and after {ok_after}, camera 0 ok in {ok0}",
+        report.state_changes
     );
     assert_eq!(report.frame_sets, SETS);
     assert!(frames >= SETS * 9 / 10, "received {frames} of {SETS}");
-    // Gone for 2 s: marked lost in the frames of those sets (not late: it is not waited for).
-    assert!((40..=80).contains(&lost), "camera 2 lost in {lost} frames");
-    // Delivering before and after, without a restart; the others throughout.
-    assert!(ok2[0] >= 20, "camera 2 ok in {} frames before", ok2[0]);
+    let (Some(first_lost), Some(back)) = (first_lost, back) else {
+        panic!("camera 2 never marked lost, or never back: {lost} lost frames");
+    };
+    // Gone for 2 s: the sets triggered from its unplug to its return span those 2 s (less one
+    // set period at most, plus the rejoin's pickup), however fast this machine renders the rig.
+    let outage_nanos = seen[back].0 - seen[first_lost].0;
     assert!(
-        ok2[1] >= 40,
-        "camera 2 ok in {} frames after it rejoined",
-        ok2[1]
+        (GONE_NANOS * 3 / 4..=GONE_NANOS * 7 / 4).contains(&outage_nanos),
+        "camera 2 seen gone for {outage_nanos} ns, unplugged for {GONE_NANOS}"
+    );
+    // Marked lost (not late: it is not waited for) in the frames of those sets.
+    let window = (back - first_lost) as u64;
+    assert!(window >= 5, "only {window} sets while camera 2 was gone");
+    assert!(
+        lost >= window * 9 / 10,
+        "lost in {lost} of the {window} sets while gone"
+    );
+    assert!(lost <= window + 1, "lost in {lost}, gone for {window} sets");
+    // Delivering before and after, without a restart; the others throughout.
+    assert!(ok_before >= 20, "camera 2 ok in {ok_before} frames before");
+    assert!(
+        ok_after >= 40,
+        "camera 2 ok in {ok_after} frames after it rejoined"
     );
     assert!(ok0 >= frames * 9 / 10, "camera 0 ok in {ok0} of {frames}");
     // Said once each, with the reason.
