@@ -100,8 +100,10 @@ fn sighup_moves_the_stream_refuses_a_broken_file_and_names_what_needs_a_restart(
         std::fs::write(&cfg, "[output\nudp = ").unwrap();
         signal(pid, "HUP");
         std::thread::sleep(Duration::from_millis(500));
+        // Any frames at all: a loaded CI machine renders the simulated rig at 7-16 sets a
+        // second, not 30.
         assert!(
-            count_for(&b, Duration::from_secs(1)) > 10,
+            count_for(&b, Duration::from_secs(1)) >= 3,
             "the stream stopped"
         );
         // A change that needs a restart: named, the rest applied.
@@ -109,7 +111,7 @@ fn sighup_moves_the_stream_refuses_a_broken_file_and_names_what_needs_a_restart(
         signal(pid, "HUP");
         std::thread::sleep(Duration::from_millis(500));
         assert!(
-            count_for(&b, Duration::from_secs(1)) > 10,
+            count_for(&b, Duration::from_secs(1)) >= 3,
             "the stream stopped"
         );
     });
