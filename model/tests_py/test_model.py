@@ -1017,6 +1017,77 @@ class Renorm(unittest.TestCase):
             self.assertFalse((pathlib.Path(t) / "x.pt").exists())
 
 
+class Average(unittest.TestCase):
+    def test_checkpoints_average_their_weights_and_statistics_or_take_them_again(self):
+        from democap_model import average, train
+        from democap_model.export import load_checkpoint
+        with tempfile.TemporaryDirectory() as t:
+            tr = write_split(t, split="train")
+            va = write_split(t, split="val", seed=1)
+            te = write_split(t, split="test", seed=2)
+            common = ["--train", str(tr), "--val", str(va), "--batch", "2", "--val-every", "2",
+                      "--val-samples", "4", "--threads", "1", "--steps", "2"]
+            runs = {}
+            for name, width, seed in (("a", 8, 1), ("b", 8, 2), ("w", 12, 3)):
+                runs[name] = pathlib.Path(t) / name / "latest.pt"
+                self.assertEqual(train.main(common + ["--out", str(runs[name].parent), "--norm",
+                                                      "--width", str(width), "--seed", str(seed)]), 0)
+            # The default: weights and BatchNorm statistics averaged.
+            kept = pathlib.Path(t) / "kept.pt"
+            self.assertEqual(average.main(["--out", str(kept), "--val", str(va), "--val-every", "3",
+                                           str(runs["a"]), str(runs["b"])]), 0)
+            a, b = (torch.load(str(runs[k]), weights_only=False)["model"] for k in "ab")
+            for k in (k for k in a if a[k].is_floating_point()):
+                torch.testing.assert_close(torch.load(str(kept), weights_only=False)["model"][k],
+                                           (a[k] + b[k]) / 2, rtol=0, atol=1e-6, msg=k)
+            # Statistics taken again.
+            out = pathlib.Path(t) / "avg.pt"
+            args = ["--train", str(tr), "--out", str(out), "--statistics", "retake", "--bn-samples", "6",
+                    "--batch", "2", "--val", str(va), "--val-samples", "4", str(runs["a"]), str(runs["b"])]
+            self.assertEqual(average.main(args), 0)
+            avg = torch.load(str(out), weights_only=False)
+            self.assertEqual(NetConfig.from_dict(avg["config"]), NetConfig(width=8, norm=True))
+            self.assertEqual(avg["averaged_from"], [str(runs["a"]), str(runs["b"])])
+            self.assertEqual(avg["statistics"], "retake")
+            weights = [k for k in a if k.endswith("weight") and a[k].dim() == 4]
+            self.assertEqual(len(weights), 19)   # 15 Conv + ReLU and the 4 heatmap heads
+            for k in weights:
+                self.assertGreater(float((a[k] - b[k]).abs().max()), 0.0, k)   # two different runs
+                torch.testing.assert_close(avg["model"][k], (a[k] + b[k]) / 2, rtol=0, atol=1e-7)
+            # The first BatchNorm's mean is the mean of its inputs over the three batches the
+            # tool draws (seed 1), in training mode: taken again, not averaged.
+            net = load_checkpoint(out)
+            ds, rng = Dataset(tr), np.random.default_rng(1)
+            first_conv = next(m for m in net.modules() if isinstance(m, torch.nn.Conv2d))
+            first_bn = next(m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d))
+            means = []
+            with torch.no_grad():
+                for _ in range(3):
+                    views = ds.render_samples(rng.integers(len(ds), size=2), rng,
+                                              Augment(mirror_p=0.5))[0]
+                    x = first_conv(views.reshape(-1, 1, 160, 160))
+                    means.append(x.mean(dim=(0, 2, 3)))
+            expected = torch.stack(means).mean(0)
+            torch.testing.assert_close(first_bn.running_mean, expected, rtol=1e-4, atol=1e-5)
+            key = next(k for k in a if k.endswith("running_mean"))
+            self.assertGreater(float((avg["model"][key] - (a[key] + b[key]) / 2).abs().max()), 1e-4)
+            # Bad input, by name, and nothing written: one checkpoint, another network, a split
+            # that is not train, scoring on test, fewer samples than a batch, no train split.
+            bad = pathlib.Path(t) / "bad.pt"
+            base = ["--train", str(tr), "--out", str(bad), "--statistics", "retake",
+                    "--bn-samples", "2", "--batch", "2"]
+            self.assertEqual(average.main(base + [str(runs["a"])]), 65)
+            self.assertEqual(average.main(base + [str(runs["a"]), str(runs["w"])]), 65)
+            self.assertEqual(average.main(["--train", str(va), "--out", str(bad), str(runs["a"]),
+                                           str(runs["b"])]), 65)
+            self.assertEqual(average.main(base + ["--val", str(te), str(runs["a"]), str(runs["b"])]), 65)
+            self.assertEqual(average.main(base[:-4] + ["--bn-samples", "1", "--batch", "2",
+                                                        str(runs["a"]), str(runs["b"])]), 64)
+            self.assertEqual(average.main(["--out", str(bad), "--statistics", "retake", str(runs["a"]),
+                                           str(runs["b"])]), 64)   # retaken on what?
+            self.assertFalse(bad.exists())
+
+
 class Pack(unittest.TestCase):
     def test_a_packed_split_unpacks_to_the_same_samples(self):
         from democap_model import pack
