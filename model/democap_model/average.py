@@ -3,14 +3,18 @@
 The width-32 cycles each start from the previous cycle's `best.pt` and end at a low learning
 rate, so their end points lie in one basin; the mean of their weights is often a better
 network than any one of them (stochastic weight averaging over cycles, Izmailov et al. 2018).
-A BatchNorm network's running statistics do not average: they are taken again for the
-averaged weights over `--bn-samples` augmented training samples (each BatchNorm's cumulative
-mean of the batches' statistics, in training mode, as training computes them). With `--val`
-each input checkpoint and the average are scored on train.py's fixed val subset, in the same
-way as train.py scores `best.pt` (or on every `--val-every`th val sample); nothing is chosen here: the caller compares those scores.
+A BatchNorm network's running statistics are either the mean of the checkpoints' own
+(`--statistics average`, the default) or taken again for the averaged weights over
+`--bn-samples` augmented training samples (`--statistics retake`: each BatchNorm's cumulative
+mean of the batches' statistics, in training mode, as training computes them). On val/8 the
+mean of the sixteenth and seventeenth cycles scored 156.42 with their statistics averaged and
+156.59 with them retaken (fp32 MPJPE + MPMPE, mm; model/README.md). With `--val` each input
+checkpoint and the average are scored on train.py's fixed val subset, as train.py scores
+`best.pt`, or on every `--val-every`th val sample; nothing is chosen here: the caller
+compares those scores.
 
-    python -m democap_model.average --val ../target/datasets/val --out runs/avg-16-17/best.pt \
-        runs/bn32-stage16/best.pt runs/bn32-stage17/best.pt
+    python -m democap_model.average --val ../target/datasets/val --val-every 8 \
+        --out runs/avg-16-17/best.pt runs/bn32-stage16/best.pt runs/bn32-stage17/best.pt
 
 The written checkpoint is one `export.py --checkpoint` and `train.py --init` take.
 """
