@@ -1037,9 +1037,9 @@ class Average(unittest.TestCase):
             self.assertEqual(average.main(["--out", str(kept), "--val", str(va), "--val-every", "3",
                                            str(runs["a"]), str(runs["b"])]), 0)
             a, b = (torch.load(str(runs[k]), weights_only=False)["model"] for k in "ab")
+            kept_model = torch.load(str(kept), weights_only=False)["model"]
             for k in (k for k in a if a[k].is_floating_point()):
-                torch.testing.assert_close(torch.load(str(kept), weights_only=False)["model"][k],
-                                           (a[k] + b[k]) / 2, rtol=0, atol=1e-6, msg=k)
+                torch.testing.assert_close(kept_model[k], (a[k] + b[k]) / 2, rtol=0, atol=1e-6, msg=k)
             # Statistics taken again.
             out = pathlib.Path(t) / "avg.pt"
             args = ["--train", str(tr), "--out", str(out), "--statistics", "retake", "--bn-samples", "6",
