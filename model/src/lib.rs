@@ -105,6 +105,46 @@ pub struct KernelReport {
     pub amx_matmuls: usize,
     /// Every node, for diagnostics.
     pub nodes: usize,
+    /// The distinct matrix-product kernels tract chose, sorted (`avx2_mmm_i32_8x8`, ...).
+    pub kernels: Vec<String>,
+}
+
+/// tract-linalg 0.23.10's AVX2 integer kernel, the one x86-64 hosts without AVX-512 VNNI
+/// run the int8 model on. Its inner loop loads each A column with a legacy-SSE `movq`
+/// between 256-bit VEX instructions (`x86_64/fma/avx2_mmm_i32_8x8.S.j2`, line 120), so every
+/// step of the loop is an SSE/AVX transition with the upper halves dirty. Hosts that charge
+/// for that transition run it tens of times slower: 685 ms for both views on session 41's
+/// Zen 3 under KVM against 15.9 ms in fp32, and 61.8 ms with the kernel's eight legacy
+/// `movq`/`movd` written in their VEX form (a local build, not shipped: model/README.md,
+/// docs/benchmarks.md).
+pub const SSE_AVX_MIXING_KERNEL: &str = "avx2_mmm_i32_8x8";
+
+/// The warning to print when one model run at load time exceeds the frame budget, naming
+/// the cost, the budget and, when the int8 model runs on [`SSE_AVX_MIXING_KERNEL`], the known
+/// cause and the way out (the fp32 model). `None` within the budget.
+pub fn speed_warning(
+    kernels: &[String],
+    run_micros: u64,
+    frame_budget_micros: u64,
+) -> Option<String> {
+    if run_micros <= frame_budget_micros {
+        return None;
+    }
+    let mut w = format!(
+        "one model run takes {:.1} ms at load time, over the {:.1} ms frame budget: \
+         frames will queue and skeletons lag or drop",
+        run_micros as f64 / 1e3,
+        frame_budget_micros as f64 / 1e3
+    );
+    if kernels.iter().any(|k| k == SSE_AVX_MIXING_KERNEL) {
+        w.push_str(&format!(
+            "; the int8 model runs on tract's {SSE_AVX_MIXING_KERNEL}, whose inner loop mixes \
+             SSE and AVX instructions, which this host makes slow: run the fp32 model instead \
+             (`--model model/democap-fp32.onnx`, or `path` under `[model]`), which tract runs on \
+             its float kernels"
+        ));
+    }
+    Some(w)
 }
 
 /// A loaded, optimized, warmed-up pose model with its one state and recycled input.
@@ -118,6 +158,8 @@ pub struct PoseModel {
     /// tract's executor for this model's calls: `None` runs on the calling thread only.
     executor: Option<Executor>,
     threads: usize,
+    /// The last warm-up run's wall time.
+    run_micros_at_load: u64,
 }
 
 impl fmt::Debug for PoseModel {
@@ -313,20 +355,30 @@ impl PoseModel {
             keypoints,
             executor: None,
             threads: 1,
+            run_micros_at_load: 0,
         };
         model.warm_up()?;
         Ok(model)
     }
 
-    /// The first runs size tract's scratch buffers.
+    /// The first runs size tract's scratch buffers; the last one is timed.
     fn warm_up(&mut self) -> Result<(), ModelError> {
         let zeros = vec![0.0f32; INPUT_LEN];
         let mut kp = vec![[0.0f32; 3]; self.keypoints];
         let mut conf = vec![0.0f32; self.keypoints];
         for _ in 0..2 {
+            let started = std::time::Instant::now();
             self.infer(&zeros, &mut kp, &mut conf)?;
+            self.run_micros_at_load = started.elapsed().as_micros() as u64;
         }
         Ok(())
+    }
+
+    /// Wall time of one run (both views) at load time, after tract's first run: what the
+    /// solve thread will pay per frame on this host, for the start-up log and
+    /// [`speed_warning`] (a benchmark it is not: one run, whatever else the host is doing).
+    pub fn run_micros_at_load(&self) -> u64 {
+        self.run_micros_at_load
     }
 
     /// Runs tract's matrix products on `threads` worker threads (1: on the calling thread,
@@ -450,6 +502,12 @@ impl PoseModel {
                 if mmm_kernels(&info).is_some_and(|k| k.contains("amx")) {
                     r.amx_matmuls += 1;
                 }
+                for k in mmm_kernels(&info).into_iter().flat_map(|k| k.split(", ")) {
+                    let k = k.trim();
+                    if !k.is_empty() && !r.kernels.iter().any(|have| have == k) {
+                        r.kernels.push(k.to_string());
+                    }
+                }
                 if info.contains("mmm_i32_") {
                     r.integer_matmuls += 1;
                 } else {
@@ -459,6 +517,7 @@ impl PoseModel {
                 r.unlowered_convolutions += 1;
             }
         }
+        r.kernels.sort();
         r
     }
 
@@ -474,5 +533,32 @@ impl PoseModel {
             ));
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_speed_warning_names_the_cost_the_budget_and_the_known_slow_kernel() {
+        let avx2 = vec![SSE_AVX_MIXING_KERNEL.to_string()];
+        let vnni = vec!["avx512vnni_mmm_i32_16x16".to_string()];
+        // Within the 30 Hz frame budget (33.3 ms): nothing to say, whatever the kernel.
+        assert_eq!(speed_warning(&avx2, 33_000, 33_333), None);
+        assert_eq!(speed_warning(&vnni, 33_333, 33_333), None);
+        // Over it: the cost and the budget in ms; the slow kernel adds its cause and the fix.
+        let w = speed_warning(&avx2, 685_000, 33_333).unwrap();
+        assert!(w.contains("685.0 ms") && w.contains("33.3 ms"), "{w}");
+        assert!(
+            w.contains(SSE_AVX_MIXING_KERNEL) && w.contains("democap-fp32.onnx"),
+            "{w}"
+        );
+        let w = speed_warning(&vnni, 40_000, 33_333).unwrap();
+        assert!(w.contains("40.0 ms"), "{w}");
+        assert!(
+            !w.contains("fp32"),
+            "no cause is known for this kernel: {w}"
+        );
     }
 }

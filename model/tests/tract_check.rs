@@ -247,6 +247,24 @@ fn int8_runs_every_convolution_on_an_integer_kernel() {
     let f = fp32.kernel_report();
     assert_eq!(f.integer_matmuls, 0);
     assert!(f.float_matmuls >= 20);
+    // The kernels are named for the start-up log: integer ones for int8, float ones for fp32.
+    assert!(!r.kernels.is_empty(), "{}", model.describe());
+    assert!(
+        r.kernels.iter().all(|k| k.contains("mmm_i32_")),
+        "{:?}",
+        r.kernels
+    );
+    assert!(
+        f.kernels.iter().all(|k| k.contains("mmm_f32_")),
+        "{:?}",
+        f.kernels
+    );
+    let mut sorted = r.kernels.clone();
+    sorted.sort();
+    sorted.dedup();
+    assert_eq!(sorted, r.kernels);
+    // Each load timed one warm run (both views).
+    assert!(model.run_micros_at_load() > 0 && fp32.run_micros_at_load() > 0);
 }
 
 #[test]

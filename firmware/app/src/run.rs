@@ -762,7 +762,13 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
     emitter
 }
 
-fn load_model(choice: &ModelChoice, view_threads: u8) -> Result<Option<Solver>, AppError> {
+/// Loads the configured model. `frame_rate_hz` sets the budget one run is held to at load
+/// time: over it, a warning names the cost (and, for a known slow kernel, the fix).
+fn load_model(
+    choice: &ModelChoice,
+    view_threads: u8,
+    frame_rate_hz: f32,
+) -> Result<Option<Solver>, AppError> {
     let to_app = |e: democap_model::ModelError| match e {
         democap_model::ModelError::Read { .. } => AppError::Input(e.to_string()),
         _ => AppError::Config(e.to_string()),
@@ -772,11 +778,22 @@ fn load_model(choice: &ModelChoice, view_threads: u8) -> Result<Option<Solver>, 
         ModelChoice::File { path, sha256 } => {
             let model = PoseModel::load(path, sha256.as_deref(), Some(democap_model::KEYPOINTS))
                 .map_err(to_app)?;
+            let kernels = model.kernel_report().kernels;
             eprintln!(
-                "democap: model {} (sha256 {})",
+                "democap: model {} (sha256 {}), one run {:.1} ms at load on {}",
                 path.display(),
-                &model.sha256()[..16]
+                &model.sha256()[..16],
+                model.run_micros_at_load() as f64 / 1e3,
+                kernels.join(", ")
             );
+            // The rig's rate is validated in (0, 300] when it is loaded (a 0 would saturate
+            // to no budget, not divide by zero).
+            let budget_micros = (1e6 / f64::from(frame_rate_hz)) as u64;
+            if let Some(w) =
+                democap_model::speed_warning(&kernels, model.run_micros_at_load(), budget_micros)
+            {
+                eprintln!("democap: warning: {w}");
+            }
             let mut solver = Solver::new(model);
             if view_threads == 2 {
                 // The back view's thread allocates only inside model calls: tag it so.
@@ -858,7 +875,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             )));
         }
     };
-    let mut solver = load_model(&settings.model, args.view_threads)?;
+    let mut solver = load_model(&settings.model, args.view_threads, cfg.frame_rate_hz)?;
     if let Some(s) = solver.as_mut() {
         s.fail_every = faults.iter().find_map(|f| match f {
             Fault::ModelFail { every } => Some(*every),
