@@ -419,6 +419,11 @@ impl PoseModel {
         self.threads
     }
 
+    /// The loaded file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// The loaded file's SHA-256.
     pub fn sha256(&self) -> &str {
         &self.sha256

@@ -17,6 +17,10 @@ use democap_sim::eval::{CloudMatch, match_cloud};
 use democap_sim::{MotionSource, NoiseConfig, RigConfig, SimRig};
 use glam::Vec3;
 
+/// The shipped int8 model, by path: for the in-process runs that must exercise it whatever
+/// `--model auto` would choose on the host.
+pub const INT8_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../model/democap-int8.onnx");
+
 /// The default rig with the given noise and seed.
 pub fn rig(noise: NoiseConfig, seed: u64, motion: Arc<dyn MotionSource>) -> SimRig {
     let mut cfg = match RigConfig::default_rig() {

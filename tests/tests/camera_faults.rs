@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 
 use democap::RunArgs;
 use democap_core::wire::{FLAG_INCOMPLETE, FLAG_NOT_SOLVED};
-use democap_tests::receive;
+use democap_tests::{INT8_MODEL, receive};
 
 const SETS: u64 = 100;
 
@@ -96,6 +96,9 @@ fn a_failing_model_call_is_flagged_counted_and_the_loop_goes_on() {
     // and the checks below need a whole cycle of four calls, not a call rate.
     let args = RunArgs {
         frames: Some(300),
+        // The int8 model itself, not what `--model auto` would pick on a host where tract's
+        // int8 kernel is slow (it may run the fp32 file there).
+        model: INT8_MODEL.into(),
         // Every set complete, so that only the failed calls are not solved.
         set_deadline_ms: Some(2000.0),
         udp: format!("127.0.0.1:{port}"),

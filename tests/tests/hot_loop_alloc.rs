@@ -20,6 +20,7 @@ use std::time::Duration;
 use democap::RunArgs;
 use democap::hot::{CountingAllocator, HOT_ALLOCATIONS, MODEL_ALLOCATIONS};
 use democap_core::wire::{FLAG_NOT_SOLVED, FLAG_SIMULATED_TRUTH, decode};
+use democap_tests::INT8_MODEL;
 
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
@@ -56,6 +57,10 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
     });
     let args = RunArgs {
         frames: Some(democap::run::WARM_UP_FRAMES + COUNTED_FRAME_SETS),
+        // The int8 model itself, not what `--model auto` would pick on a host where tract's
+        // int8 kernel is slow (it may run the fp32 file there).
+        model: INT8_MODEL.into(),
+
         fast: true,
         udp: format!("127.0.0.1:{port}"),
         http: "off".into(),
@@ -127,6 +132,10 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
     // warm-up on a slow machine (57 solved in 2,100 sets on session 22's).
     let args = RunArgs {
         frames: Some(democap::run::WARM_UP_FRAMES + 6_000),
+        // The int8 model itself, not what `--model auto` would pick on a host where tract's
+        // int8 kernel is slow (it may run the fp32 file there).
+        model: INT8_MODEL.into(),
+
         view_threads: 2,
         udp: "off".into(),
         ..args

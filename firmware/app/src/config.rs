@@ -120,10 +120,13 @@ impl Default for Scheduling {
 pub enum ModelChoice {
     /// No model: the simulated rig's truth is streamed (flagged).
     Off,
-    /// This file, checked against the SHA-256 when given.
+    /// This file, checked against the SHA-256 when given. `auto`: found by `--model auto`
+    /// among [`default_model_candidates`], so the fp32 file beside it may replace it where the
+    /// int8 model cannot keep the frame rate (`run::load_model`).
     File {
         path: PathBuf,
         sha256: Option<String>,
+        auto: bool,
     },
 }
 
@@ -159,14 +162,22 @@ fn model_choice(value: &str, sha256: Option<String>) -> Result<ModelChoice, AppE
         "auto" => default_model_candidates()
             .into_iter()
             .find(|p| p.is_file())
-            .map(|path| ModelChoice::File { path, sha256 })
+            .map(|path| ModelChoice::File {
+                path,
+                sha256,
+                auto: true,
+            })
             .ok_or_else(|| {
                 AppError::Input(format!(
                     "no model file found (looked for {}); pass --model PATH, or --model off to stream the simulator's truth",
                     default_model_candidates().iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
                 ))
             }),
-        path => Ok(ModelChoice::File { path: PathBuf::from(path), sha256 }),
+        path => Ok(ModelChoice::File {
+            path: PathBuf::from(path),
+            sha256,
+            auto: false,
+        }),
     }
 }
 

@@ -26,8 +26,9 @@ pub struct RunArgs {
     /// Settings file (TOML: [rig], [model], [output], [scheduling]; see `democap::config`).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// The pose model (ONNX): `auto` finds the shipped int8 model, `off` streams the
-    /// simulator's truth instead.
+    /// The pose model (ONNX): `auto` finds the shipped int8 model (and runs the fp32 file
+    /// beside it instead where tract's int8 kernel is known to be slow on the host and misses
+    /// the frame budget), `off` streams the simulator's truth instead.
     #[arg(long, default_value = "auto")]
     pub model: String,
     /// Refuse a model file whose SHA-256 (hex) is not this one.

@@ -775,17 +775,12 @@ fn load_model(
     };
     match choice {
         ModelChoice::Off => Ok(None),
-        ModelChoice::File { path, sha256 } => {
-            let model = PoseModel::load(path, sha256.as_deref(), Some(democap_model::KEYPOINTS))
-                .map_err(to_app)?;
+        ModelChoice::File { path, sha256, auto } => {
+            let mut model =
+                PoseModel::load(path, sha256.as_deref(), Some(democap_model::KEYPOINTS))
+                    .map_err(to_app)?;
             let kernels = model.kernel_report().kernels;
-            eprintln!(
-                "democap: model {} (sha256 {}), one run {:.1} ms at load on {}",
-                path.display(),
-                &model.sha256()[..16],
-                model.run_micros_at_load() as f64 / 1e3,
-                kernels.join(", ")
-            );
+            say_loaded(&model, &kernels);
             // The rig's rate is validated in (0, 300] when it is loaded (a 0 would saturate
             // to no budget, not divide by zero).
             let budget_micros = (1e6 / f64::from(frame_rate_hz)) as u64;
@@ -793,7 +788,12 @@ fn load_model(
                 democap_model::speed_warning(&kernels, model.run_micros_at_load(), budget_micros)
             {
                 eprintln!("democap: warning: {w}");
+                if try_fp32_instead(*auto, sha256.is_some(), &kernels) {
+                    model = fp32_if_faster(model);
+                }
             }
+            let path = model.path().to_path_buf();
+            let path = &path;
             let mut solver = Solver::new(model);
             if view_threads == 2 {
                 // The back view's thread allocates only inside model calls: tag it so.
@@ -805,6 +805,60 @@ fn load_model(
                 eprintln!("democap: the two views run on two threads (democap-view1)");
             }
             Ok(Some(solver))
+        }
+    }
+}
+
+fn say_loaded(model: &PoseModel, kernels: &[String]) {
+    eprintln!(
+        "democap: model {} (sha256 {}), one run {:.1} ms at load on {}",
+        model.path().display(),
+        model.sha256().get(..16).unwrap_or(model.sha256()),
+        model.run_micros_at_load() as f64 / 1e3,
+        kernels.join(", ")
+    );
+}
+
+/// Whether `--model auto`'s int8 model, over the frame budget, is worth replacing by the
+/// fp32 file beside it: only when the model was found, not named (a named file, or one pinned
+/// by its SHA-256, is what the user asked for), and only on the kernel whose slowness is
+/// known to be the host's, not the model's ([`democap_model::SSE_AVX_MIXING_KERNEL`]).
+pub(crate) fn try_fp32_instead(auto: bool, pinned: bool, kernels: &[String]) -> bool {
+    auto && !pinned
+        && kernels
+            .iter()
+            .any(|k| k == democap_model::SSE_AVX_MIXING_KERNEL)
+}
+
+/// The fp32 model beside `int8` when it loads and runs faster at load time, else `int8`;
+/// either way says which and why.
+fn fp32_if_faster(int8: PoseModel) -> PoseModel {
+    let fp32_path = int8.path().with_file_name("democap-fp32.onnx");
+    match PoseModel::load(&fp32_path, None, Some(democap_model::KEYPOINTS)) {
+        Ok(fp32) if fp32.run_micros_at_load() < int8.run_micros_at_load() => {
+            say_loaded(&fp32, &fp32.kernel_report().kernels);
+            eprintln!(
+                "democap: --model auto: running {} instead of {} on this host",
+                fp32_path.display(),
+                int8.path().display()
+            );
+            fp32
+        }
+        Ok(fp32) => {
+            eprintln!(
+                "democap: --model auto: {} is no faster here ({:.1} ms); keeping {}",
+                fp32_path.display(),
+                fp32.run_micros_at_load() as f64 / 1e3,
+                int8.path().display()
+            );
+            int8
+        }
+        Err(e) => {
+            eprintln!(
+                "democap: warning: --model auto: {e}; keeping {}",
+                int8.path().display()
+            );
+            int8
         }
     }
 }
@@ -1035,7 +1089,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let model_json = match &settings.model {
         ModelChoice::Off => serde_json::json!("off (simulator truth)"),
         ModelChoice::File { path, .. } => serde_json::json!({
-            "path": path.display().to_string(),
+            // The file running (`--model auto` may have put the fp32 one in its place).
+            "path": solver.as_ref().map_or(path.as_path(), |s| s.model.path()).display().to_string(),
             "sha256": solver.as_ref().map(|s| s.model.sha256().to_string()),
         }),
     };
@@ -1868,6 +1923,18 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use democap_calib::file::CameraEntry;
+
+    #[test]
+    fn only_a_found_unpinned_model_on_the_known_slow_kernel_gives_way_to_fp32() {
+        let slow = vec![democap_model::SSE_AVX_MIXING_KERNEL.to_string()];
+        let vnni = vec!["avx512vnni_mmm_i32_16x16".to_string()];
+        assert!(try_fp32_instead(true, false, &slow));
+        // Named by the user, or pinned by its SHA-256: run what was asked for.
+        assert!(!try_fp32_instead(false, false, &slow));
+        assert!(!try_fp32_instead(true, true, &slow));
+        // Slow for another reason: the fp32 model is not known to help.
+        assert!(!try_fp32_instead(true, false, &vnni));
+    }
 
     #[test]
     fn cameras_keep_the_calibrations_ids_when_one_is_missing_at_start_up() {
