@@ -21,6 +21,10 @@ use glam::Vec3;
 /// `--model auto` would choose on the host.
 pub const INT8_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../model/democap-int8.onnx");
 
+/// The shipped fp32 model, by path: what `--model auto` runs instead where tract's int8
+/// kernel is slow on the host.
+pub const FP32_MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../model/democap-fp32.onnx");
+
 /// The default rig with the given noise and seed.
 pub fn rig(noise: NoiseConfig, seed: u64, motion: Arc<dyn MotionSource>) -> SimRig {
     let mut cfg = match RigConfig::default_rig() {

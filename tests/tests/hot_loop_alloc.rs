@@ -9,7 +9,9 @@
 //! line and `/status`) is outside the counted per-frame path.
 //!
 //! The same run checks that the loop streams: a UDP receiver on this thread decodes the
-//! pose frames and finds solved, labelled markers and joints with latency stamps.
+//! pose frames and finds solved, labelled markers and joints with latency stamps. Shorter
+//! runs then hold the int8 model on two view threads, and the fp32 model (what `--model
+//! auto` runs on a host where tract's int8 kernel is slow), to the same rules.
 
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
 
@@ -20,7 +22,7 @@ use std::time::Duration;
 use democap::RunArgs;
 use democap::hot::{CountingAllocator, HOT_ALLOCATIONS, MODEL_ALLOCATIONS};
 use democap_core::wire::{FLAG_NOT_SOLVED, FLAG_SIMULATED_TRUTH, decode};
-use democap_tests::INT8_MODEL;
+use democap_tests::{FP32_MODEL, INT8_MODEL};
 
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
@@ -181,6 +183,44 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
     assert!(
         report.solved >= democap::run::WARM_UP_FRAMES + 10,
         "only {} solved",
+        report.solved
+    );
+    assert_eq!(report.not_solved, 0);
+
+    // The fp32 model, on one thread: what `--model auto` runs where tract's int8 kernel is
+    // slow on the host, held to the same rules (its calls take about 16 ms here, so a
+    // shorter run still solves thousands of sets).
+    let args = RunArgs {
+        frames: Some(democap::run::WARM_UP_FRAMES + 3_000),
+        model: FP32_MODEL.into(),
+        view_threads: 1,
+        ..args
+    };
+    let before_hot = HOT_ALLOCATIONS.load(Ordering::Relaxed);
+    let before_model = MODEL_ALLOCATIONS.load(Ordering::Relaxed);
+    let report = democap::run::run_with_report(&args).unwrap();
+    let hot = HOT_ALLOCATIONS.load(Ordering::Relaxed) - before_hot;
+    println!(
+        "fp32: hot-path allocations {hot}, model from the system {:?} per call, pool {:?} per call, {} solved",
+        report.model_allocations_per_call, report.model_pool_allocations_per_call, report.solved
+    );
+    assert_eq!(hot, 0, "fp32: {hot} hot-path allocations");
+    assert_eq!(report.model_allocations_per_call, (0, 0));
+    assert_eq!(
+        MODEL_ALLOCATIONS.load(Ordering::Relaxed),
+        before_model,
+        "fp32: model calls reached the system allocator"
+    );
+    let (lo, hi) = report.model_pool_allocations_per_call;
+    assert_eq!(lo, hi, "fp32: pool allocations per call vary: {lo}..{hi}");
+    assert!(lo > 0);
+    assert_eq!(
+        report.model_pool_carved_bytes, report.model_pool_carved_bytes_at_warm_up,
+        "fp32: the model pool grew after warm-up"
+    );
+    assert!(
+        report.solved >= democap::run::WARM_UP_FRAMES + 30,
+        "fp32: only {} solved",
         report.solved
     );
     assert_eq!(report.not_solved, 0);
