@@ -62,7 +62,6 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
         // The int8 model itself, not what `--model auto` would pick on a host where tract's
         // int8 kernel is slow (it may run the fp32 file there).
         model: INT8_MODEL.into(),
-
         fast: true,
         udp: format!("127.0.0.1:{port}"),
         http: "off".into(),
@@ -137,29 +136,11 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
         // The int8 model itself, not what `--model auto` would pick on a host where tract's
         // int8 kernel is slow (it may run the fp32 file there).
         model: INT8_MODEL.into(),
-
         view_threads: 2,
         udp: "off".into(),
         ..args
     };
-    let before_hot = HOT_ALLOCATIONS.load(Ordering::Relaxed);
-    let before_model = MODEL_ALLOCATIONS.load(Ordering::Relaxed);
-    let report = democap::run::run_with_report(&args).unwrap();
-    let hot = HOT_ALLOCATIONS.load(Ordering::Relaxed) - before_hot;
-    println!(
-        "two view threads: hot-path allocations {hot}, model from the system {:?} per call, pool {:?} per call, {} solved",
-        report.model_allocations_per_call, report.model_pool_allocations_per_call, report.solved
-    );
-    assert_eq!(hot, 0, "two view threads: {hot} hot-path allocations");
-    assert_eq!(report.model_allocations_per_call, (0, 0));
-    assert_eq!(
-        MODEL_ALLOCATIONS.load(Ordering::Relaxed),
-        before_model,
-        "two view threads: model calls reached the system allocator"
-    );
-    let (lo, hi) = report.model_pool_allocations_per_call;
-    assert_eq!(lo, hi, "two view threads: pool allocations per call vary");
-    assert!(lo > 0);
+    let report = run_allocating_only_in_model_calls_from_the_pool("two view threads", &args);
     // Two threads share the pool's free lists, so how many blocks of one size are live at
     // once depends on how their calls interleave, and a new peak can carve a block after
     // warm-up (0 bytes in some runs, 135 KB of 10.4 MB in one of session 23's: a share of
@@ -196,24 +177,7 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
         view_threads: 1,
         ..args
     };
-    let before_hot = HOT_ALLOCATIONS.load(Ordering::Relaxed);
-    let before_model = MODEL_ALLOCATIONS.load(Ordering::Relaxed);
-    let report = democap::run::run_with_report(&args).unwrap();
-    let hot = HOT_ALLOCATIONS.load(Ordering::Relaxed) - before_hot;
-    println!(
-        "fp32: hot-path allocations {hot}, model from the system {:?} per call, pool {:?} per call, {} solved",
-        report.model_allocations_per_call, report.model_pool_allocations_per_call, report.solved
-    );
-    assert_eq!(hot, 0, "fp32: {hot} hot-path allocations");
-    assert_eq!(report.model_allocations_per_call, (0, 0));
-    assert_eq!(
-        MODEL_ALLOCATIONS.load(Ordering::Relaxed),
-        before_model,
-        "fp32: model calls reached the system allocator"
-    );
-    let (lo, hi) = report.model_pool_allocations_per_call;
-    assert_eq!(lo, hi, "fp32: pool allocations per call vary: {lo}..{hi}");
-    assert!(lo > 0);
+    let report = run_allocating_only_in_model_calls_from_the_pool("fp32", &args);
     assert_eq!(
         report.model_pool_carved_bytes, report.model_pool_carved_bytes_at_warm_up,
         "fp32: the model pool grew after warm-up"
@@ -224,4 +188,35 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
         report.solved
     );
     assert_eq!(report.not_solved, 0);
+}
+
+/// Runs `args` and asserts what every shorter run asserts: no allocation on the hot path, none
+/// of the model's calls reaching the system allocator, the same number of pool blocks on
+/// every call. Returns the report for the run's own checks.
+fn run_allocating_only_in_model_calls_from_the_pool(
+    label: &str,
+    args: &RunArgs,
+) -> democap::run::RunReport {
+    let before_hot = HOT_ALLOCATIONS.load(Ordering::Relaxed);
+    let before_model = MODEL_ALLOCATIONS.load(Ordering::Relaxed);
+    let report = democap::run::run_with_report(args).unwrap();
+    let hot = HOT_ALLOCATIONS.load(Ordering::Relaxed) - before_hot;
+    println!(
+        "{label}: hot-path allocations {hot}, model from the system {:?} per call, pool {:?} per call, {} solved",
+        report.model_allocations_per_call, report.model_pool_allocations_per_call, report.solved
+    );
+    assert_eq!(hot, 0, "{label}: {hot} hot-path allocations");
+    assert_eq!(report.model_allocations_per_call, (0, 0), "{label}");
+    assert_eq!(
+        MODEL_ALLOCATIONS.load(Ordering::Relaxed),
+        before_model,
+        "{label}: model calls reached the system allocator"
+    );
+    let (lo, hi) = report.model_pool_allocations_per_call;
+    assert_eq!(
+        lo, hi,
+        "{label}: pool allocations per call vary: {lo}..{hi}"
+    );
+    assert!(lo > 0, "{label}: the model call took nothing from the pool");
+    report
 }
