@@ -504,15 +504,13 @@ impl PoseModel {
             if name == "OptMatMul" || name.contains("MatMul") && !name.contains("Pack") {
                 // The kernel names its accumulator: `..._mmm_i32_16x16` vs `..._mmm_f32_...`.
                 let info = format!("{:?}", node.op());
-                if mmm_kernels(&info).is_some_and(|k| k.contains("amx")) {
+                let names = mmm_kernels(&info);
+                if names.is_some_and(|k| k.contains("amx")) {
                     r.amx_matmuls += 1;
                 }
-                for k in mmm_kernels(&info).into_iter().flat_map(|k| k.split(", ")) {
-                    let k = k.trim();
-                    if !k.is_empty() && !r.kernels.iter().any(|have| have == k) {
-                        r.kernels.push(k.to_string());
-                    }
-                }
+                let names = names.into_iter().flat_map(|k| k.split(", ")).map(str::trim);
+                r.kernels
+                    .extend(names.filter(|k| !k.is_empty()).map(str::to_string));
                 if info.contains("mmm_i32_") {
                     r.integer_matmuls += 1;
                 } else {
@@ -523,6 +521,7 @@ impl PoseModel {
             }
         }
         r.kernels.sort();
+        r.kernels.dedup();
         r
     }
 
