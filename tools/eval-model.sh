@@ -2,7 +2,8 @@
 # Scores the shipped models with the project's eval tool (docs/accuracy.md, model/README.md):
 # int8 and fp32 on Bandai val and test and on the SFU real-placement set, and int8 on test
 # with only 3 and 2 of the 4 cameras, and int8 on every 16th sample of the train split itself
-# (how well the model fits what it was trained on). Needs the dataset splits in target/datasets (made by
+# (how well the model fits what it was trained on), each also after the box's refinement with
+# the cameras' rays. Needs the dataset splits in target/datasets (made by
 # democap-dataset). Writes predictions and JSON reports under target/eval/ and prints the
 # comparison table.
 set -euo pipefail
@@ -45,4 +46,19 @@ done
 $EVAL score --dataset "$DS/train" --every 16 --predictions "$OUT/int8-train-every16" \
     --name "int8, on its training data" --json "$OUT/int8-train-every16.json" >/dev/null
 reports+=("$OUT/int8-train-every16.json")
+# The box's refinement with the cameras' rays (democap_core::refine) on each of the same
+# predictions: what `democap run` sends (model/README.md, "Refinement with the cameras' rays").
+refined() {   # split, predictions name, name in the table, [every]
+    local every=${4:-1}
+    $EVAL refine --dataset "$DS/$1" --predictions "$OUT/$2" --out "$OUT/$2-refined" \
+        --every "$every" 2>/dev/null
+    $EVAL score --dataset "$DS/$1" --predictions "$OUT/$2-refined" --every "$every" \
+        --name "$3, refined" --json "$OUT/$2-refined.json" >/dev/null
+    reports+=("$OUT/$2-refined.json")
+}
+for split in val test sfu; do
+    for p in int8 fp32; do refined "$split" "$p-$split" "$p"; done
+done
+for cams in 3 2; do refined test "int8-test-${cams}cams" "int8, $cams of 4 cameras"; done
+refined train int8-train-every16 "int8, on its training data" 16
 $EVAL compare "${reports[@]}"

@@ -213,10 +213,26 @@ def run_split(models: list[pathlib.Path], ds: Dataset, cameras: int = 4, batch: 
     return results
 
 
-def write_predictions(out: pathlib.Path, markers, joints, meta: dict):
+def dropped_camera_masks(n: int, cameras: int, every: int, count: int):
+    """Per predicted sample, the bit mask of the cameras `run_split` removed (None for all
+    cameras): `democap-eval refine` removes the same cameras' points."""
+    drops = camera_drops(n, cameras)
+    if drops is None:
+        return None
+    chosen = np.arange(0, n, every)[:count]
+    return np.array([sum(1 << c for c in drops[i]) for i in chosen], dtype=np.uint8)
+
+
+def write_predictions(out: pathlib.Path, markers, joints, meta: dict, dropped=None):
     """A model with no marker output (pose-only) writes no marker file: democap-eval then
-    reports its marker metrics as absent, not as every marker missed."""
+    reports its marker metrics as absent, not as every marker missed. `dropped`
+    (`dropped_camera_masks`) goes to `dropped_cameras.npy`."""
     out.mkdir(parents=True, exist_ok=True)
+    drop_path = out / "dropped_cameras.npy"
+    if dropped is None:
+        drop_path.unlink(missing_ok=True)
+    else:
+        np.save(drop_path, dropped)
     markers_path = out / "pred_markers_mm.npy"
     if np.isnan(markers).all():
         markers_path.unlink(missing_ok=True)
@@ -279,10 +295,11 @@ def main(argv=None):
                 raise DataError(f"{len(args.model)} --model but {len(args.out)} --out")
             t = time.time()
             results = run_split(args.model, ds, args.cameras, limit=args.limit, every=args.every)
+            drops = dropped_camera_masks(len(ds), args.cameras, args.every, len(results[0][0]))
             for m, out, (markers, joints, _) in zip(args.model, args.out, results):
                 write_predictions(out, markers, joints, {"model": str(m), "dataset": str(args.dataset),
                                                          "cameras": args.cameras, "every": args.every,
-                                                         "seconds": time.time() - t})
+                                                         "seconds": time.time() - t}, drops)
                 print(f"{out}: {len(markers)} samples in {time.time() - t:.0f} s")
         else:
             fixtures(args.models, ds, args.out, args.count)

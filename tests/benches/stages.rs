@@ -17,6 +17,7 @@ use democap_core::heapless::Vec as HVec;
 use democap_core::normalize::{Normalization, NormalizationConfig};
 use democap_core::pipeline::{CameraInput, CloudPipeline, PipelineConfig};
 use democap_core::ports::Trigger;
+use democap_core::refine::{MAX_CAMERAS, RefineConfig, Refiner};
 use democap_core::render::{RenderScratch, VIEW_COUNT, ViewMaps, render_views};
 use democap_core::wire::{JointSample, MAX_DATAGRAM_BYTES, MarkerSample, PoseFrame, encode};
 use democap_sim::{NoiseConfig, ProceduralWalk, RigConfig, SimRig};
@@ -118,6 +119,29 @@ fn main() {
     timings.push(time("fuse", 2000, || {
         fuse_observations(obs.as_slice(), &fusion, &mut cloud)
     }));
+    // The refinement with the cameras' rays, on stand-in predictions (the cloud's own
+    // points 20 mm off as the 53 markers, its centroid as every joint): its cost is in the
+    // cloud's pairs of rays and the labelling, not in where the predictions came from.
+    let mut centres = [None; MAX_CAMERAS];
+    for m in &models {
+        if let Some(c) = centres.get_mut(m.id() as usize) {
+            *c = Some(m.position_world_mm());
+        }
+    }
+    let pts = cloud.points();
+    let stand_in: [Vec3; MARKER_COUNT] = std::array::from_fn(|i| {
+        pts.get(i % pts.len().max(1))
+            .map_or(Vec3::ZERO, |p| p.position_world_mm + Vec3::splat(20.0))
+    });
+    let centroid = pts.iter().map(|p| p.position_world_mm).sum::<Vec3>() / pts.len().max(1) as f32;
+    let mut refiner = Box::new(Refiner::new(RefineConfig::default()));
+    let mut refined = (0, 0);
+    timings.push(time("refine: triangulate + label + carry", 2000, || {
+        let mut m = stand_in;
+        let mut j = [centroid; JOINT_COUNT];
+        let s = refiner.refine(pts, &centres, &mut m, &mut j);
+        refined = (s.triangulated, s.labelled);
+    }));
     let ncfg = NormalizationConfig::default();
     let mut normalized: Vec<Vec3> = Vec::with_capacity(256);
     timings.push(time("normalize (T_N + apply)", 2000, || {
@@ -197,9 +221,11 @@ fn main() {
     ));
 
     println!(
-        "four 848x480 frame pairs, {} observations, {} cloud points\n",
+        "four 848x480 frame pairs, {} observations, {} cloud points ({} triangulated, {} labelled)\n",
         obs.len(),
-        cloud.len()
+        cloud.len(),
+        refined.0,
+        refined.1
     );
     println!("| stage | median (us) | p90 (us) | calls |");
     println!("|---|---:|---:|---:|");

@@ -162,6 +162,8 @@ pub struct DatasetTruth {
     pub action: Vec<String>,
     /// The raw clouds (for baselines): per sample its points.
     pub clouds: Vec<Vec<Vec3>>,
+    /// Per sample, per raw cloud point: bit c set when camera c saw it.
+    pub cloud_camera_masks: Vec<Vec<u8>>,
 }
 
 fn read_npy<T: npy::Element>(dir: &Path, name: &str) -> Result<(Vec<usize>, Vec<T>), String> {
@@ -236,6 +238,19 @@ impl DatasetTruth {
                 dir.display()
             ));
         }
+        let (_, masks) = read_npy::<u8>(dir, "cloud_camera_mask.npy")?;
+        if masks.len() * 3 != pts.len() {
+            return Err(format!(
+                "{}: cloud_camera_mask.npy has {} entries for {} points",
+                dir.display(),
+                masks.len(),
+                pts.len() / 3
+            ));
+        }
+        let cloud_camera_masks = offsets
+            .windows(2)
+            .map(|w| masks[w[0] as usize..w[1] as usize].to_vec())
+            .collect();
         let clouds = offsets
             .windows(2)
             .map(|w| {
@@ -252,6 +267,7 @@ impl DatasetTruth {
             orientations,
             action,
             clouds,
+            cloud_camera_masks,
         })
     }
 
@@ -278,6 +294,7 @@ impl DatasetTruth {
             orientations: pick(self.orientations, stride),
             action: pick(self.action, stride),
             clouds: pick(self.clouds, stride),
+            cloud_camera_masks: pick(self.cloud_camera_masks, stride),
         })
     }
 
@@ -651,6 +668,7 @@ mod tests {
             orientations: vec![q; 2],
             action: vec!["walk".into(), "kick".into()],
             clouds: vec![Vec::new(); 2],
+            cloud_camera_masks: vec![Vec::new(); 2],
         }
     }
 

@@ -11,4 +11,5 @@ pub mod npy;
 pub mod placement_fit;
 pub mod protocol_vectors;
 pub mod recv;
+pub mod refine;
 pub mod snapshot;

@@ -21,6 +21,7 @@
 //! sha256 = "..."                          # optional: refuse any other file
 //! pool_mib = 16                           # memory reserved for the model's calls (0: none)
 //! view_threads = 1                        # 2: the back view on a thread of its own
+//! refine = true                           # false: send the model's output unrefined
 //!
 //! [output]
 //! udp = "127.0.0.1:9750"
@@ -80,6 +81,7 @@ struct ModelSection {
     sha256: Option<String>,
     pool_mib: Option<u32>,
     view_threads: Option<u8>,
+    refine: Option<bool>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -271,6 +273,11 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
                 if cli.view_threads == d.view_threads {
                     args.view_threads = t;
                 }
+            }
+            if let Some(r) = m.refine
+                && cli.no_refine == d.no_refine
+            {
+                args.no_refine = !r;
             }
         }
         if let Some(s) = file.scheduling {

@@ -17,6 +17,7 @@ use democap_core::body::{JOINT_COUNT, KEYPOINT_COUNT, MARKER_COUNT};
 use democap_core::fuse::{CloudPoint, MAX_CLOUD_POINTS};
 use democap_core::normalize::Normalization;
 use democap_core::pipeline::{CloudPipeline, FrameSetStats};
+use democap_core::refine::{MAX_CAMERAS, RefineConfig, RefineStats, Refiner};
 use democap_core::render::{VIEW_COUNT, VIEW_PIXELS};
 use democap_core::wire::{JointSample, MarkerSample, PoseFrame};
 use democap_model::{ModelError, PoseModel, ViewPair};
@@ -145,6 +146,8 @@ pub struct Job {
     pub normalization: Option<Normalization>,
     pub views: [f32; VIEW_COUNT * VIEW_PIXELS],
     pub cloud: heapless::Vec<CloudPoint, MAX_CLOUD_POINTS>,
+    /// Per camera id, the centre of each camera of this set (world mm): the cloud's rays.
+    pub camera_centres_world_mm: [Option<Vec3>; MAX_CAMERAS],
     /// The frame with cameras and stamps filled in by the capture thread.
     pub frame: PoseFrame,
     /// Simulator truth for the status line's accuracy figures (NaN on a real rig).
@@ -162,6 +165,7 @@ impl Job {
         for p in pipe.cloud().points() {
             let _ = self.cloud.push(*p);
         }
+        self.camera_centres_world_mm = *pipe.camera_centres_world_mm();
     }
 
     pub fn boxed() -> Box<Self> {
@@ -172,6 +176,7 @@ impl Job {
             normalization: None,
             views: [0.0; VIEW_COUNT * VIEW_PIXELS],
             cloud: heapless::Vec::new(),
+            camera_centres_world_mm: [None; MAX_CAMERAS],
             frame: PoseFrame::new(0),
             truth_markers_mm: [Vec3::NAN; MARKER_COUNT],
             truth_joints_mm: [Vec3::NAN; JOINT_COUNT],
@@ -193,6 +198,11 @@ pub struct Solver {
     pub pair: Option<ViewPair>,
     /// A simulated fault: every this-many-th call fails (`--sim-fault model:fail-every=K`).
     pub fail_every: Option<u64>,
+    /// The refinement of the model's markers and joints with the cameras' rays
+    /// (`democap_core::refine`); `None` sends the model's output as it is.
+    pub refiner: Option<Box<Refiner>>,
+    /// What the last refinement did.
+    pub last_refine: RefineStats,
     calls: u64,
     keypoints: [[f32; 3]; KEYPOINT_COUNT],
     confidence: [f32; KEYPOINT_COUNT],
@@ -206,6 +216,8 @@ impl Solver {
             model,
             pair: None,
             fail_every: None,
+            refiner: Some(Box::new(Refiner::new(RefineConfig::default()))),
+            last_refine: RefineStats::default(),
             calls: 0,
             keypoints: [[0.0; 3]; KEYPOINT_COUNT],
             confidence: [0.0; KEYPOINT_COUNT],
@@ -247,21 +259,40 @@ impl Solver {
                 self.joints[i - MARKER_COUNT] = p;
             }
         }
+        self.last_refine = RefineStats::default();
+        if let Some(r) = self.refiner.as_mut() {
+            self.last_refine = r.refine(
+                &job.cloud,
+                &job.camera_centres_world_mm,
+                &mut self.markers,
+                &mut self.joints,
+            );
+        }
         let q = joint_orientations(&self.joints, &self.markers);
         let frame = &mut job.frame;
         frame.markers.clear();
         frame.joints.clear();
         let conf = |c: f32| (c.clamp(0.0, 1.0) * 255.0).round() as u8;
         for (i, m) in self.markers.iter().enumerate() {
-            let mut mask = 0u8;
-            let mut best = OBSERVED_GATE_MM * OBSERVED_GATE_MM;
-            for p in &job.cloud {
-                let d = p.position_world_mm.distance_squared(*m);
-                if d < best {
-                    best = d;
-                    mask = p.camera_mask;
+            let measured = self
+                .refiner
+                .as_ref()
+                .and_then(|r| r.label_of(i))
+                .map(|t| t.camera_mask);
+            // A marker placed by two cameras' rays names those cameras; any other, the
+            // cameras of the nearest raw point within the gate.
+            let mask = measured.unwrap_or_else(|| {
+                let mut mask = 0u8;
+                let mut best = OBSERVED_GATE_MM * OBSERVED_GATE_MM;
+                for p in &job.cloud {
+                    let d = p.position_world_mm.distance_squared(*m);
+                    if d < best {
+                        best = d;
+                        mask = p.camera_mask;
+                    }
                 }
-            }
+                mask
+            });
             let _ = frame.markers.push(MarkerSample {
                 label: i as u8,
                 position_mm: m.to_array(),

@@ -39,6 +39,11 @@ pub struct RunArgs {
     /// branch files; same results, about half the model time).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=2))]
     pub view_threads: u8,
+    /// Send the model's markers and joints as they are, without refining them with the
+    /// cameras' rays (`democap_core::refine`: markers two cameras saw are triangulated and
+    /// labelled, the rest and the joints follow them).
+    #[arg(long)]
+    pub no_refine: bool,
     /// Rig description (TOML) for the simulated rig; the built-in four-camera cross if not
     /// given.
     #[arg(long)]
@@ -112,6 +117,7 @@ impl Default for RunArgs {
             model: "auto".into(),
             model_sha256: None,
             view_threads: 1,
+            no_refine: false,
             rig: None,
             frames: None,
             set_deadline_ms: None,

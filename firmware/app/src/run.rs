@@ -480,6 +480,7 @@ fn prepare_reload(
     }
     if new.model != running.model
         || a.view_threads != r.view_threads
+        || a.no_refine != r.no_refine
         || new.model_pool_mib != running.model_pool_mib
     {
         restart.push("model");
@@ -931,6 +932,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     };
     let mut solver = load_model(&settings.model, args.view_threads, cfg.frame_rate_hz)?;
     if let Some(s) = solver.as_mut() {
+        if args.no_refine {
+            s.refiner = None;
+        }
         s.fail_every = faults.iter().find_map(|f| match f {
             Fault::ModelFail { every } => Some(*every),
             _ => None,

@@ -376,6 +376,15 @@ fn label_runs(
         let mut scan = prev_begin;
         let mut x = 0usize;
         while x < width {
+            // Most of an IR row is dark: skip it 16 pixels at a time (a max over a fixed
+            // chunk, which the compiler vectorizes; a byte-at-a-time scan ran at half this
+            // speed or less depending on how the crate's code was laid out).
+            while x + 16 <= width && row[x..x + 16].iter().fold(0u8, |m, &v| m.max(v)) < threshold {
+                x += 16;
+            }
+            if x >= width {
+                break;
+            }
             if row[x] < threshold {
                 x += 1;
                 continue;

@@ -27,6 +27,7 @@ pub mod normalize;
 pub mod osc;
 pub mod pipeline;
 pub mod ports;
+pub mod refine;
 pub mod render;
 pub mod sync;
 pub mod wire;

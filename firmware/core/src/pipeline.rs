@@ -66,6 +66,8 @@ pub struct CloudPipeline {
     normalized: HVec<glam::Vec3, MAX_CLOUD_POINTS>,
     normalization: Option<Normalization>,
     views: ViewMaps,
+    /// Per camera id: the centre (world mm) of the camera that took part in the last set.
+    camera_centres_world_mm: [Option<glam::Vec3>; crate::refine::MAX_CAMERAS],
 }
 
 impl CloudPipeline {
@@ -80,6 +82,7 @@ impl CloudPipeline {
             normalized: HVec::new(),
             normalization: None,
             views: ViewMaps::new(),
+            camera_centres_world_mm: [None; crate::refine::MAX_CAMERAS],
         }
     }
 
@@ -89,6 +92,15 @@ impl CloudPipeline {
     pub fn process(&mut self, inputs: &[CameraInput<'_>]) -> FrameSetStats {
         let mut stats = FrameSetStats::default();
         self.observations.clear();
+        self.camera_centres_world_mm = [None; crate::refine::MAX_CAMERAS];
+        for input in inputs.iter().take(8) {
+            if let Some(c) = self
+                .camera_centres_world_mm
+                .get_mut(input.camera.id() as usize)
+            {
+                *c = Some(input.camera.position_world_mm());
+            }
+        }
         for (slot, input) in inputs.iter().enumerate().take(8) {
             stats.cameras[slot] = match detect_markers(
                 &input.ir,
@@ -181,6 +193,12 @@ impl CloudPipeline {
 
     pub fn observations(&self) -> &Observations {
         &self.observations
+    }
+
+    /// Per camera id, the centre of each camera of the last frame set (world mm): where its
+    /// points' rays start (`crate::refine`).
+    pub fn camera_centres_world_mm(&self) -> &[Option<glam::Vec3>; crate::refine::MAX_CAMERAS] {
+        &self.camera_centres_world_mm
     }
 
     pub fn cloud(&self) -> &RawCloud {

@@ -40,6 +40,36 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         every: usize,
     },
+    /// Refine predictions with the cameras' rays (the box's refinement stage,
+    /// `democap_core::refine`) and write them as a new predictions folder to score.
+    Refine {
+        /// The split folder written by democap-dataset.
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long)]
+        predictions: PathBuf,
+        /// Output folder for the refined predictions.
+        #[arg(long)]
+        out: PathBuf,
+        /// The rig the split was made with (its camera centres); default the built-in rig,
+        /// democap-dataset's default.
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// Predictions of every Nth sample only (as `score --every`).
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+    },
+    /// Count the refinement's tables (visibility prior, body distances) on a split (the
+    /// training split) and write them as the Rust source of `firmware/core/src/refine/tables.rs`.
+    RefineTables {
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// The rig the split was made with; default the built-in rig.
+        #[arg(long)]
+        rig: Option<PathBuf>,
+    },
     /// Put result files (JSON reports) side by side.
     Compare { reports: Vec<PathBuf> },
     /// Write a reference baseline's predictions for a split.
@@ -57,6 +87,19 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// The rig of `--rig`, or the built-in one.
+fn load_rig(path: &Option<PathBuf>) -> Result<democap_sim::RigConfig, (u8, String)> {
+    match path {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).map_err(|e| (66, format!("{}: {e}", p.display())))?;
+            democap_sim::RigConfig::from_toml(&text)
+                .map_err(|e| (65, format!("{}: {e}", p.display())))
+        }
+        None => democap_sim::RigConfig::default_rig().map_err(|e| (70, e.to_string())),
+    }
 }
 
 fn write(path: &Option<PathBuf>, text: &str) -> Result<(), (u8, String)> {
@@ -87,6 +130,64 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
             write(&markdown, &md)?;
             let text = serde_json::to_string_pretty(&report).map_err(|e| (70, e.to_string()))?;
             write(&json, &text)?;
+        }
+        Command::Refine {
+            dataset,
+            predictions,
+            out,
+            rig,
+            every,
+        } => {
+            use democap_tools::refine::{camera_centres, dropped_cameras, refine_predictions};
+            let rig = load_rig(&rig)?;
+            let centres = camera_centres(&rig).map_err(|e| (65, e))?;
+            let truth = DatasetTruth::load(&dataset)
+                .map_err(|e| (66, e))?
+                .every(every)
+                .map_err(|e| (64, e))?;
+            let pred = Predictions::load(&predictions).map_err(|e| (66, e))?;
+            let dropped = dropped_cameras(&predictions, truth.len()).map_err(|e| (65, e))?;
+            let (refined, totals) = refine_predictions(
+                &truth,
+                &pred,
+                dropped.as_deref(),
+                &centres,
+                democap_core::refine::RefineConfig::default(),
+            )
+            .map_err(|e| (65, e))?;
+            refined.save(&out).map_err(|e| (73, e))?;
+            let n = totals.samples.max(1) as f64;
+            eprintln!(
+                "refined {} samples into {}: {:.1} triangulated and {:.1} labelled markers per sample{}",
+                totals.samples,
+                out.display(),
+                totals.triangulated as f64 / n,
+                totals.labelled as f64 / n,
+                if totals.overflowed > 0 {
+                    format!(", {} candidates left out for room", totals.overflowed)
+                } else {
+                    String::new()
+                }
+            );
+        }
+        Command::RefineTables { dataset, out, rig } => {
+            use democap_tools::refine::{camera_centres, refine_tables, tables_source};
+            let rig_config = load_rig(&rig)?;
+            let centres = camera_centres(&rig_config).map_err(|e| (65, e))?;
+            let tables = refine_tables(&dataset, &centres).map_err(|e| (65, e))?;
+            let how = format!(
+                "democap-eval refine-tables --dataset {}{}",
+                dataset.display(),
+                rig.as_ref()
+                    .map_or(String::new(), |r| format!(" --rig {}", r.display()))
+            );
+            std::fs::write(&out, tables_source(&tables, &how))
+                .map_err(|e| (73, format!("{}: {e}", out.display())))?;
+            eprintln!(
+                "wrote the refinement's tables from {} samples to {}",
+                tables.samples,
+                out.display()
+            );
         }
         Command::Compare { reports } => {
             if reports.is_empty() {

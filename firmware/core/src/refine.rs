@@ -1,0 +1,679 @@
+//! Refinement of the model's markers and joints with the cameras' rays (not in the paper).
+//!
+//! A D415 places a marker precisely across its view (the IR blob's centroid, a fraction of a
+//! pixel) and poorly along it (the depth error, 30 mm and more at 1.5 m, growing with the
+//! square of the distance). Each single-camera point of the raw cloud is therefore a precise
+//! *ray* from its camera's centre with a noisy distance along it. Where two cameras saw one
+//! marker their two rays pass within a few millimetres of each other, and the point where
+//! they meet is the marker, to the precision of the rays rather than of the depth:
+//!
+//! 1. **Triangulate**: for every pair of single-camera points of different cameras, the
+//!    closest approach of their rays; a pair whose rays pass within `ray_gate_mm` and whose
+//!    meeting point lies within `depth_gate_sigmas` depth standard deviations of both
+//!    measured distances is a candidate; candidates are taken closest-first, each point once.
+//! 2. **Label**: the model's predicted markers and the triangulated points are paired
+//!    cheapest-first within `label_gate_mm` of each other (each once); a labelled marker
+//!    takes its triangulated position. The cost of a pairing is its distance plus
+//!    `visibility_weight_mm` times `-ln(P_a P_b + visibility_floor)`, where `P_c` is how
+//!    often camera `c` sees that marker from where it stands relative to the body's facing
+//!    (the [`VISIBILITY`] table, counted on the training split): a toe marker is not paired
+//!    with a point two cameras behind the body saw.
+//! 3. **Carry**: every other marker and every joint moves by a weighted mean of the labelled
+//!    markers' displacements from their predicted places (Gaussian weights of scale
+//!    `field_scale_mm` on the body's own distances, [`MARKER_MARKER_MM`] and
+//!    [`JOINT_MARKER_MM`], counted on the training split; shrunk towards no move by
+//!    `field_shrink` where few labelled markers are near), so a limb the model placed a few
+//!    centimetres off follows the markers measured on it.
+//! 4. Steps 2-3 run `rounds` times, each round labelling against the previous round's
+//!    markers.
+//!
+//! The parameters were chosen on the Bandai val split with the shipped model
+//! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
+//! and allocates nothing.
+
+use glam::Vec3;
+use heapless::Vec as HVec;
+
+use crate::body::{JOINT_COUNT, MARKER_COUNT, joint};
+use crate::fuse::CloudPoint;
+use crate::math::{exp, sqrt};
+
+mod tables;
+pub use tables::{JOINT_MARKER_MM, MARKER_MARKER_MM, VISIBILITY, YAW_BINS};
+
+/// Camera ids a cloud point's mask can name.
+pub const MAX_CAMERAS: usize = 8;
+/// Triangulation candidates kept per frame set (more are counted and left out).
+pub const MAX_PAIR_CANDIDATES: usize = 4096;
+/// Triangulated points kept per frame set.
+pub const MAX_TRIANGULATED: usize = 128;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RefineConfig {
+    /// Two rays closer than this at their closest approach may be one marker, mm.
+    pub ray_gate_mm: f32,
+    /// The depth error model: standard deviation `at_1m * (distance in m)^2 + floor`, mm.
+    pub depth_sigma_at_1m_mm: f32,
+    pub depth_sigma_floor_mm: f32,
+    /// The meeting point must lie within this many standard deviations of each measured
+    /// distance along its ray.
+    pub depth_gate_sigmas: f32,
+    /// A predicted marker and a triangulated point farther apart than this are not paired, mm.
+    pub label_gate_mm: f32,
+    /// Scale of the Gaussian weights of the displacement field, mm.
+    pub field_scale_mm: f32,
+    /// Added to the field's weight sum: the move falls towards zero where the labelled
+    /// markers near a point weigh less than this.
+    pub field_shrink: f32,
+    /// Rounds of labelling and carrying.
+    pub rounds: u8,
+    /// Weight of the visibility prior in a pairing's cost, mm per unit of `-ln P` (0: off).
+    pub visibility_weight_mm: f32,
+    /// Added to the product of the two cameras' visibilities before the logarithm.
+    pub visibility_floor: f32,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self {
+            ray_gate_mm: 5.0,
+            depth_sigma_at_1m_mm: 16.7,
+            depth_sigma_floor_mm: 5.0,
+            depth_gate_sigmas: 3.0,
+            label_gate_mm: 120.0,
+            field_scale_mm: 100.0,
+            field_shrink: 1.0,
+            rounds: 2,
+            visibility_weight_mm: 20.0,
+            visibility_floor: 1e-3,
+        }
+    }
+}
+
+/// A configuration value that cannot work, named.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RefineConfigError {
+    NotPositive(&'static str),
+}
+
+impl core::fmt::Display for RefineConfigError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::NotPositive(name) => write!(f, "refine.{name} must be a positive number"),
+        }
+    }
+}
+
+impl RefineConfig {
+    pub fn validate(&self) -> Result<(), RefineConfigError> {
+        let positive = [
+            ("ray_gate_mm", self.ray_gate_mm),
+            ("depth_sigma_floor_mm", self.depth_sigma_floor_mm),
+            ("depth_gate_sigmas", self.depth_gate_sigmas),
+            ("label_gate_mm", self.label_gate_mm),
+            ("field_scale_mm", self.field_scale_mm),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(RefineConfigError::NotPositive(name));
+            }
+        }
+        if !(self.depth_sigma_at_1m_mm.is_finite() && self.depth_sigma_at_1m_mm >= 0.0) {
+            return Err(RefineConfigError::NotPositive("depth_sigma_at_1m_mm"));
+        }
+        if !(self.field_shrink.is_finite() && self.field_shrink >= 0.0) {
+            return Err(RefineConfigError::NotPositive("field_shrink"));
+        }
+        if !(self.visibility_weight_mm.is_finite() && self.visibility_weight_mm >= 0.0) {
+            return Err(RefineConfigError::NotPositive("visibility_weight_mm"));
+        }
+        if !(self.visibility_floor.is_finite() && self.visibility_floor > 0.0) {
+            return Err(RefineConfigError::NotPositive("visibility_floor"));
+        }
+        Ok(())
+    }
+}
+
+/// What one refinement did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RefineStats {
+    /// Markers placed by two cameras' rays.
+    pub triangulated: u16,
+    /// Of those, paired with a predicted marker.
+    pub labelled: u16,
+    /// Triangulation candidates or points left out for lack of room.
+    pub overflowed: u32,
+}
+
+/// A triangulated marker: the meeting point of two cameras' rays.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Triangulated {
+    pub position_world_mm: Vec3,
+    pub camera_mask: u8,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Candidate {
+    ray_distance_mm: f32,
+    a: u16,
+    b: u16,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Pairing {
+    cost_mm: f32,
+    marker: u8,
+    point: u8,
+}
+
+/// The refiner's working memory (about 90 KB: box it), reused every frame set.
+#[derive(Debug)]
+pub struct Refiner {
+    pub config: RefineConfig,
+    candidates: HVec<Candidate, MAX_PAIR_CANDIDATES>,
+    used: [bool; crate::fuse::MAX_CLOUD_POINTS],
+    triangulated: HVec<Triangulated, MAX_TRIANGULATED>,
+    pairings: HVec<Pairing, { MARKER_COUNT * MAX_TRIANGULATED }>,
+    predicted: [Vec3; MARKER_COUNT],
+    /// Per marker: the triangulated point it was labelled with, after [`Self::refine`].
+    label: [Option<u8>; MARKER_COUNT],
+    /// Per camera id: the [`VISIBILITY`] column of the camera's direction from the body.
+    yaw_bin: [Option<u8>; MAX_CAMERAS],
+}
+
+/// The [`VISIBILITY`] column of a camera at `camera_world_mm` seen from a body at `hips`
+/// facing `forward` (both horizontal): bin `k` holds the angles from the facing direction
+/// to the camera (counter-clockwise seen from above) in `[-180 + 30 k, -180 + 30 (k + 1))`
+/// degrees.
+pub fn yaw_bin(forward: Vec3, hips_world_mm: Vec3, camera_world_mm: Vec3) -> Option<usize> {
+    let to_camera = Vec3::new(
+        camera_world_mm.x - hips_world_mm.x,
+        0.0,
+        camera_world_mm.z - hips_world_mm.z,
+    );
+    let f = Vec3::new(forward.x, 0.0, forward.z);
+    if f.length_squared() < 1e-6 || to_camera.length_squared() < 1e-6 {
+        return None;
+    }
+    let angle = libm::atan2f(f.z * to_camera.x - f.x * to_camera.z, f.dot(to_camera));
+    let t = (angle + core::f32::consts::PI) / (2.0 * core::f32::consts::PI);
+    Some(((t * YAW_BINS as f32) as usize).min(YAW_BINS - 1))
+}
+
+/// The body's horizontal facing direction from its joints: the hips' left-right axis turned
+/// a quarter about +Y (zero for a degenerate pose).
+pub fn body_forward(joints: &[Vec3; JOINT_COUNT]) -> Vec3 {
+    let lateral = joints[joint::LEFT_UP_LEG] - joints[joint::RIGHT_UP_LEG];
+    Vec3::new(-lateral.z, 0.0, lateral.x)
+}
+
+/// The closest approach of two rays `o + s u` (unit `u`): (s, t, distance between the two
+/// closest points), or `None` for (nearly) parallel rays.
+fn closest_approach(o1: Vec3, u1: Vec3, o2: Vec3, u2: Vec3) -> Option<(f32, f32, f32)> {
+    let w0 = o1 - o2;
+    let b = u1.dot(u2);
+    let d = u1.dot(w0);
+    let e = u2.dot(w0);
+    let den = 1.0 - b * b;
+    if den < 1e-6 {
+        return None;
+    }
+    let s = (b * e - d) / den;
+    let t = (e - b * d) / den;
+    let gap = (o1 + u1 * s) - (o2 + u2 * t);
+    Some((s, t, gap.length()))
+}
+
+fn single_camera(mask: u8) -> Option<usize> {
+    (mask.count_ones() == 1).then(|| mask.trailing_zeros() as usize)
+}
+
+impl Refiner {
+    pub fn new(config: RefineConfig) -> Self {
+        Self {
+            config,
+            candidates: HVec::new(),
+            used: [false; crate::fuse::MAX_CLOUD_POINTS],
+            triangulated: HVec::new(),
+            pairings: HVec::new(),
+            predicted: [Vec3::ZERO; MARKER_COUNT],
+            label: [None; MARKER_COUNT],
+            yaw_bin: [None; MAX_CAMERAS],
+        }
+    }
+
+    /// The triangulated markers of the last [`Self::refine`] call.
+    pub fn triangulated(&self) -> &[Triangulated] {
+        &self.triangulated
+    }
+
+    /// The triangulated point marker `i` was labelled with in the last call, if any.
+    pub fn label_of(&self, marker: usize) -> Option<&Triangulated> {
+        self.label
+            .get(marker)
+            .copied()
+            .flatten()
+            .and_then(|k| self.triangulated.get(k as usize))
+    }
+
+    fn depth_sigma_mm(&self, distance_mm: f32) -> f32 {
+        let m = distance_mm / 1000.0;
+        self.config.depth_sigma_at_1m_mm * m * m + self.config.depth_sigma_floor_mm
+    }
+
+    /// Step 1: the meeting points of pairs of rays (`camera_centres_world_mm[c]` is camera
+    /// `c`'s centre; points of cameras without one take no part).
+    pub fn triangulate(
+        &mut self,
+        cloud: &[CloudPoint],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+    ) -> RefineStats {
+        let mut stats = RefineStats::default();
+        self.candidates.clear();
+        self.triangulated.clear();
+        let n = cloud.len().min(self.used.len());
+        stats.overflowed += (cloud.len() - n) as u32;
+        let ray = |p: &CloudPoint| -> Option<(usize, Vec3, Vec3, f32)> {
+            let c = single_camera(p.camera_mask)?;
+            let o = (*camera_centres_world_mm.get(c)?)?;
+            let v = p.position_world_mm - o;
+            let len = v.length();
+            (len > 1.0).then(|| (c, o, v / len, len))
+        };
+        let gate = self.config.depth_gate_sigmas;
+        for a in 0..n {
+            let Some((ca, oa, ua, la)) = ray(&cloud[a]) else {
+                continue;
+            };
+            for (b, pb) in cloud.iter().enumerate().take(n).skip(a + 1) {
+                let Some((cb, ob, ub, lb)) = ray(pb) else {
+                    continue;
+                };
+                if ca == cb {
+                    continue;
+                }
+                let Some((s, t, gap)) = closest_approach(oa, ua, ob, ub) else {
+                    continue;
+                };
+                if gap >= self.config.ray_gate_mm
+                    || (s - la).abs() >= gate * self.depth_sigma_mm(la)
+                    || (t - lb).abs() >= gate * self.depth_sigma_mm(lb)
+                {
+                    continue;
+                }
+                if self
+                    .candidates
+                    .push(Candidate {
+                        ray_distance_mm: gap,
+                        a: a as u16,
+                        b: b as u16,
+                    })
+                    .is_err()
+                {
+                    stats.overflowed += 1;
+                }
+            }
+        }
+        self.candidates
+            .sort_unstable_by(|x, y| x.ray_distance_mm.total_cmp(&y.ray_distance_mm));
+        self.used[..n].fill(false);
+        for c in &self.candidates {
+            let (a, b) = (c.a as usize, c.b as usize);
+            if self.used[a] || self.used[b] {
+                continue;
+            }
+            let (Some((_, oa, ua, _)), Some((_, ob, ub, _))) = (ray(&cloud[a]), ray(&cloud[b]))
+            else {
+                continue;
+            };
+            let Some((s, t, _)) = closest_approach(oa, ua, ob, ub) else {
+                continue;
+            };
+            let point = Triangulated {
+                position_world_mm: ((oa + ua * s) + (ob + ub * t)) * 0.5,
+                camera_mask: cloud[a].camera_mask | cloud[b].camera_mask,
+            };
+            if self.triangulated.push(point).is_err() {
+                stats.overflowed += 1;
+                continue;
+            }
+            self.used[a] = true;
+            self.used[b] = true;
+        }
+        stats.triangulated = self.triangulated.len() as u16;
+        stats
+    }
+
+    /// Steps 1-4: refines the model's `markers` and `joints` (world mm) in place with the
+    /// cloud's rays. Without a triangulated point near any marker nothing moves.
+    pub fn refine(
+        &mut self,
+        cloud: &[CloudPoint],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+        markers: &mut [Vec3; MARKER_COUNT],
+        joints: &mut [Vec3; JOINT_COUNT],
+    ) -> RefineStats {
+        let mut stats = self.triangulate(cloud, camera_centres_world_mm);
+        self.label = [None; MARKER_COUNT];
+        if self.triangulated.is_empty() || markers.iter().any(|m| !m.is_finite()) {
+            return stats;
+        }
+        self.predicted = *markers;
+        self.yaw_bin = [None; MAX_CAMERAS];
+        if joints.iter().all(|j| j.is_finite()) {
+            let forward = body_forward(joints);
+            for (bin, centre) in self.yaw_bin.iter_mut().zip(camera_centres_world_mm) {
+                *bin = centre
+                    .and_then(|c| yaw_bin(forward, joints[joint::HIPS], c))
+                    .map(|b| b as u8);
+            }
+        }
+        let mut labelled = 0u16;
+        for _ in 0..self.config.rounds {
+            let previous = self.label;
+            let now = self.label_round(markers);
+            if now == 0 {
+                // Keep the last round that labelled something (its markers are in place).
+                self.label = previous;
+                break;
+            }
+            labelled = now;
+            for (i, m) in markers.iter_mut().enumerate() {
+                *m = match self.label[i] {
+                    Some(k) => self.triangulated[k as usize].position_world_mm,
+                    None => self.predicted[i] + self.field(&MARKER_MARKER_MM[i]),
+                };
+            }
+        }
+        if labelled > 0 {
+            for (j, distances) in joints.iter_mut().zip(JOINT_MARKER_MM.iter()) {
+                if j.is_finite() {
+                    *j += self.field(distances);
+                }
+            }
+        }
+        stats.labelled = labelled;
+        stats
+    }
+
+    /// Pairs the current markers with the triangulated points, closest first.
+    fn label_round(&mut self, current: &[Vec3; MARKER_COUNT]) -> u16 {
+        self.pairings.clear();
+        self.label = [None; MARKER_COUNT];
+        let gate2 = self.config.label_gate_mm * self.config.label_gate_mm;
+        for (i, m) in current.iter().enumerate() {
+            for (k, t) in self.triangulated.iter().enumerate() {
+                let d2 = m.distance_squared(t.position_world_mm);
+                if d2 < gate2 {
+                    // Capacity MARKER_COUNT * MAX_TRIANGULATED: cannot fail.
+                    let _ = self.pairings.push(Pairing {
+                        cost_mm: sqrt(d2) + self.visibility_cost_mm(i, t.camera_mask),
+                        marker: i as u8,
+                        point: k as u8,
+                    });
+                }
+            }
+        }
+        self.pairings
+            .sort_unstable_by(|x, y| x.cost_mm.total_cmp(&y.cost_mm));
+        let mut point_taken = [false; MAX_TRIANGULATED];
+        let mut labelled = 0;
+        for p in &self.pairings {
+            let (i, k) = (p.marker as usize, p.point as usize);
+            if self.label[i].is_some() || point_taken[k] {
+                continue;
+            }
+            self.label[i] = Some(p.point);
+            point_taken[k] = true;
+            labelled += 1;
+        }
+        labelled
+    }
+
+    /// The visibility prior's part of pairing marker `i` with a point the cameras of `mask`
+    /// saw (0 where a camera's direction from the body is not known).
+    fn visibility_cost_mm(&self, marker: usize, mask: u8) -> f32 {
+        if self.config.visibility_weight_mm == 0.0 {
+            return 0.0;
+        }
+        let mut p = 1.0;
+        let mut bits = mask;
+        while bits != 0 {
+            let c = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            match self.yaw_bin.get(c).copied().flatten() {
+                Some(b) => p *= VISIBILITY[marker][b as usize],
+                None => return 0.0,
+            }
+        }
+        -self.config.visibility_weight_mm * libm::logf(p + self.config.visibility_floor)
+    }
+
+    /// The labelled markers' displacements, weighted by their body distances to the point
+    /// being moved (`distances_mm[k]`: its mean distance from marker `k`).
+    fn field(&self, distances_mm: &[f32; MARKER_COUNT]) -> Vec3 {
+        let inv = 1.0 / (2.0 * self.config.field_scale_mm * self.config.field_scale_mm);
+        let mut sum = Vec3::ZERO;
+        let mut weight = 0.0;
+        for (k, l) in self.label.iter().enumerate() {
+            let Some(t) = l else { continue };
+            let d = distances_mm[k];
+            let w = exp(-d * d * inv);
+            sum += (self.triangulated[*t as usize].position_world_mm - self.predicted[k]) * w;
+            weight += w;
+        }
+        sum / (weight + self.config.field_shrink).max(1e-12)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn centres() -> [Option<Vec3>; MAX_CAMERAS] {
+        let mut c = [None; MAX_CAMERAS];
+        c[0] = Some(Vec3::new(0.0, 1800.0, 2000.0));
+        c[1] = Some(Vec3::new(2000.0, 1800.0, 0.0));
+        c[2] = Some(Vec3::new(0.0, 1800.0, -2000.0));
+        c[3] = Some(Vec3::new(-2000.0, 1800.0, 0.0));
+        c
+    }
+
+    /// A camera's observation of `truth`: on the exact ray, `depth_error_mm` too far.
+    fn seen(camera: usize, truth: Vec3, depth_error_mm: f32) -> CloudPoint {
+        let o = centres()[camera].unwrap_or(Vec3::ZERO);
+        let u = (truth - o).normalize();
+        CloudPoint {
+            position_world_mm: truth + u * depth_error_mm,
+            camera_mask: 1 << camera,
+            observation_count: 1,
+        }
+    }
+
+    #[test]
+    fn two_noisy_depths_on_exact_rays_triangulate_to_the_marker() {
+        let truth = Vec3::new(100.0, 1200.0, -50.0);
+        let cloud = [seen(0, truth, 45.0), seen(1, truth, -60.0)];
+        let mut r = Refiner::new(RefineConfig::default());
+        let s = r.triangulate(&cloud, &centres());
+        assert_eq!(s.triangulated, 1);
+        let t = r.triangulated()[0];
+        assert!(t.position_world_mm.distance(truth) < 0.01, "{t:?}");
+        assert_eq!(t.camera_mask, 0b11);
+    }
+
+    #[test]
+    fn rays_that_miss_or_depths_that_disagree_are_not_a_marker() {
+        let a = Vec3::new(0.0, 1000.0, 0.0);
+        let mut r = Refiner::new(RefineConfig::default());
+        // Rays 20 mm apart at their closest approach.
+        let cloud = [seen(0, a, 0.0), seen(1, a + Vec3::new(0.0, 20.0, 0.0), 0.0)];
+        assert_eq!(r.triangulate(&cloud, &centres()).triangulated, 0);
+        // The rays meet, but one measured distance is 400 mm off (far beyond 3 sigma).
+        let cloud = [seen(0, a, 0.0), seen(1, a, 400.0)];
+        assert_eq!(r.triangulate(&cloud, &centres()).triangulated, 0);
+        // Two points of one camera never pair; nor do points of a camera without a centre.
+        let cloud = [seen(0, a, 0.0), seen(0, a, 30.0)];
+        assert_eq!(r.triangulate(&cloud, &centres()).triangulated, 0);
+        let mut missing = centres();
+        missing[1] = None;
+        let cloud = [seen(0, a, 0.0), seen(1, a, 0.0)];
+        assert_eq!(r.triangulate(&cloud, &missing).triangulated, 0);
+    }
+
+    #[test]
+    fn each_point_joins_one_marker_the_closest_pair_first() {
+        let a = Vec3::new(0.0, 1000.0, 0.0);
+        let b = Vec3::new(300.0, 900.0, 200.0);
+        let cloud = [
+            seen(0, a, 10.0),
+            seen(1, a, -10.0),
+            seen(2, a, 5.0),
+            seen(1, b, 20.0),
+            seen(3, b, 0.0),
+        ];
+        let mut r = Refiner::new(RefineConfig::default());
+        let s = r.triangulate(&cloud, &centres());
+        // a: one pair of its three rays (the third point is left over), b: one.
+        assert_eq!(s.triangulated, 2);
+        for t in r.triangulated() {
+            let d = t
+                .position_world_mm
+                .distance(a)
+                .min(t.position_world_mm.distance(b));
+            assert!(d < 0.01, "{t:?}");
+        }
+    }
+
+    #[test]
+    fn labelled_markers_take_their_measured_places_and_their_limb_follows() {
+        let truth: [Vec3; MARKER_COUNT] = core::array::from_fn(|i| {
+            Vec3::new(
+                (i % 7) as f32 * 60.0 - 180.0,
+                600.0 + (i / 7) as f32 * 90.0,
+                (i % 3) as f32 * 40.0,
+            )
+        });
+        // The model put the whole body 40 mm off along x.
+        let offset = Vec3::new(40.0, 0.0, 0.0);
+        let mut markers = truth.map(|m| m + offset);
+        let joint_truth = Vec3::new(0.0, 735.0, 40.0);
+        let mut joints = [joint_truth + offset; JOINT_COUNT];
+        // Cameras 0 and 1 both saw the left leg's markers.
+        let leg = [
+            "LTHI", "LKNE", "LKNI", "LSHN", "LANK", "LHEL", "LMT1", "LMT5", "LTOE",
+        ]
+        .map(|l| crate::body::marker_index(l).unwrap_or(0));
+        let mut cloud: HVec<CloudPoint, 32> = HVec::new();
+        for (n, &i) in leg.iter().enumerate() {
+            let _ = cloud.push(seen(0, truth[i], 30.0 - n as f32));
+            let _ = cloud.push(seen(1, truth[i], n as f32 - 25.0));
+        }
+        let mut r = Refiner::new(RefineConfig::default());
+        let s = r.refine(&cloud, &centres(), &mut markers, &mut joints);
+        assert_eq!((s.triangulated, s.labelled), (9, 9));
+        for &i in &leg {
+            assert!(markers[i].distance(truth[i]) < 0.01, "marker {i}");
+            assert!(r.label_of(i).is_some());
+        }
+        // The left knee and ankle joints, on the measured limb, move most of the way back;
+        // the right hand, far from it on the body, hardly moves, and neither does a right
+        // arm marker.
+        let before = offset.length();
+        for j in [joint::LEFT_LEG, joint::LEFT_FOOT] {
+            let e = joints[j].distance(joint_truth);
+            assert!(e < 0.5 * before, "joint {j}: {e} mm");
+        }
+        let e = joints[joint::RIGHT_HAND].distance(joint_truth);
+        assert!(e > 0.9 * before, "right hand: {e} mm");
+        let relb = crate::body::marker_index("RELB").unwrap_or(0);
+        assert!(markers[relb].distance(truth[relb]) > 0.9 * before);
+        assert!(r.label_of(relb).is_none());
+    }
+
+    #[test]
+    fn without_triangulated_points_nothing_moves() {
+        let mut markers = [Vec3::new(1.0, 2.0, 3.0); MARKER_COUNT];
+        let mut joints = [Vec3::new(4.0, 5.0, 6.0); JOINT_COUNT];
+        let (m0, j0) = (markers, joints);
+        let cloud = [seen(0, Vec3::new(0.0, 1000.0, 0.0), 0.0)];
+        let mut r = Refiner::new(RefineConfig::default());
+        let s = r.refine(&cloud, &centres(), &mut markers, &mut joints);
+        assert_eq!((s.triangulated, s.labelled), (0, 0));
+        assert_eq!((markers, joints), (m0, j0));
+    }
+
+    #[test]
+    fn a_camera_in_front_of_the_body_is_in_the_middle_bin_and_one_behind_on_the_seam() {
+        let forward = Vec3::new(0.0, 0.0, 1.0);
+        let hips = Vec3::new(0.0, 950.0, 0.0);
+        let c = centres();
+        let bins: [Option<usize>; 4] =
+            core::array::from_fn(|k| c[k].and_then(|centre| yaw_bin(forward, hips, centre)));
+        // Camera 0 straight ahead, 1 to the left (counter-clockwise from above), 3 to the
+        // right, 2 right behind: on the +-180 degree seam, the first bin or the last.
+        assert_eq!([bins[0], bins[1], bins[3]], [Some(6), Some(9), Some(3)]);
+        assert!(matches!(bins[2], Some(0) | Some(11)), "{bins:?}");
+        // Left up leg at +x, right at -x: facing +z.
+        let mut joints = [hips; JOINT_COUNT];
+        joints[joint::LEFT_UP_LEG].x = 100.0;
+        joints[joint::RIGHT_UP_LEG].x = -100.0;
+        assert!(body_forward(&joints).normalize().distance(forward) < 1e-6);
+        // No direction, no bin.
+        assert_eq!(yaw_bin(Vec3::ZERO, hips, Vec3::new(0.0, 0.0, 2000.0)), None);
+    }
+
+    #[test]
+    fn a_front_marker_takes_the_point_the_cameras_in_front_saw_though_one_from_behind_is_nearer() {
+        let strn = crate::body::marker_index("STRN").unwrap_or(0);
+        // The body faces halfway between cameras 0 and 1, so they see its chest; 2 and 3
+        // are behind it.
+        let mut joints = [Vec3::new(0.0, 950.0, 0.0); JOINT_COUNT];
+        let left = Vec3::new(1.0, 0.0, -1.0).normalize() * 100.0;
+        joints[joint::LEFT_UP_LEG] += left;
+        joints[joint::RIGHT_UP_LEG] -= left;
+        let predicted = Vec3::new(0.0, 1350.0, 0.0);
+        let front = predicted + Vec3::new(30.0, 0.0, 0.0);
+        let back = predicted + Vec3::new(0.0, 0.0, -25.0);
+        let cloud = [
+            seen(0, front, 0.0),
+            seen(1, front, 0.0),
+            seen(2, back, 0.0),
+            seen(3, back, 0.0),
+        ];
+        let run = |weight: f32| {
+            let mut markers = [Vec3::new(0.0, 5000.0, 0.0); MARKER_COUNT];
+            markers[strn] = predicted;
+            let mut j = joints;
+            let mut r = Refiner::new(RefineConfig {
+                visibility_weight_mm: weight,
+                rounds: 1,
+                ..RefineConfig::default()
+            });
+            let s = r.refine(&cloud, &centres(), &mut markers, &mut j);
+            assert_eq!((s.triangulated, s.labelled), (2, 1));
+            markers[strn]
+        };
+        assert!(
+            run(0.0).distance(back) < 0.01,
+            "nearest first without the prior"
+        );
+        assert!(
+            run(20.0).distance(front) < 0.01,
+            "the prior picks the cameras in front"
+        );
+    }
+
+    #[test]
+    fn bad_configuration_is_named() {
+        let c = RefineConfig {
+            label_gate_mm: -1.0,
+            ..RefineConfig::default()
+        };
+        assert_eq!(
+            c.validate(),
+            Err(RefineConfigError::NotPositive("label_gate_mm"))
+        );
+        assert!(RefineConfig::default().validate().is_ok());
+    }
+}

@@ -1,0 +1,282 @@
+//! The cameras' rays applied to a split's predictions (`democap-eval refine`): the box's
+//! refinement stage (`democap_core::refine`) run on each sample's raw cloud, so its effect
+//! is scored by the same eval as the model (model/README.md, "Refinement with the cameras'
+//! rays").
+
+use std::path::Path;
+
+use democap_core::body::{JOINT_COUNT, MARKER_COUNT};
+use democap_core::fuse::CloudPoint;
+use democap_core::refine::{MAX_CAMERAS, RefineConfig, Refiner};
+use democap_sim::RigConfig;
+use glam::Vec3;
+
+use crate::eval::{DatasetTruth, Predictions};
+use crate::npy;
+
+/// File in a predictions folder (written by `democap_model.predict split --cameras 3|2`):
+/// uint8 [n], per sample the bit mask of the cameras whose observations were removed.
+pub const DROPPED_CAMERAS: &str = "dropped_cameras.npy";
+
+/// The camera centres of a rig, indexed by camera id.
+pub fn camera_centres(rig: &RigConfig) -> Result<[Option<Vec3>; MAX_CAMERAS], String> {
+    let mut centres = [None; MAX_CAMERAS];
+    for c in &rig.cameras {
+        let slot = centres.get_mut(c.id as usize).ok_or(format!(
+            "camera '{}': id {} is not below {MAX_CAMERAS}",
+            c.name, c.id
+        ))?;
+        if slot.is_some() {
+            return Err(format!("camera id {} appears twice in the rig", c.id));
+        }
+        *slot = Some(Vec3::from_array(c.position_mm));
+    }
+    Ok(centres)
+}
+
+/// Reads the predictions folder's dropped-camera masks, if it has them, and checks them
+/// against its `meta.json` (a 3- or 2-camera prediction without them cannot be refined: the
+/// dropped cameras' points would come back).
+pub fn dropped_cameras(dir: &Path, samples: usize) -> Result<Option<Vec<u8>>, String> {
+    let meta_path = dir.join("meta.json");
+    let cameras = match std::fs::read_to_string(&meta_path) {
+        Ok(text) => serde_json::from_str::<serde_json::Value>(&text)
+            .map_err(|e| format!("{}: {e}", meta_path.display()))?["cameras"]
+            .as_u64(),
+        Err(_) => None,
+    };
+    let path = dir.join(DROPPED_CAMERAS);
+    if !path.exists() {
+        return match cameras {
+            Some(c) if c < 4 => Err(format!(
+                "{}: predictions from {c} cameras but no {DROPPED_CAMERAS} naming the removed ones \
+                 (predict them again with the current democap_model.predict)",
+                dir.display()
+            )),
+            _ => Ok(None),
+        };
+    }
+    let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let (shape, masks) =
+        npy::decode::<u8>(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+    if shape != [samples] {
+        return Err(format!(
+            "{}: shape {shape:?}, expected [{samples}] (one mask per predicted sample)",
+            path.display()
+        ));
+    }
+    Ok(Some(masks))
+}
+
+/// Totals over a split.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RefineTotals {
+    pub samples: usize,
+    pub triangulated: u64,
+    pub labelled: u64,
+    pub overflowed: u64,
+}
+
+/// Refines every sample's predicted markers and joints with its raw cloud. Predictions need
+/// both markers and joints (the labelling pairs markers; joints follow them).
+pub fn refine_predictions(
+    split: &DatasetTruth,
+    pred: &Predictions,
+    dropped: Option<&[u8]>,
+    centres: &[Option<Vec3>; MAX_CAMERAS],
+    config: RefineConfig,
+) -> Result<(Predictions, RefineTotals), String> {
+    config.validate().map_err(|e| e.to_string())?;
+    let (Some(markers), Some(joints)) = (&pred.markers, &pred.joints) else {
+        return Err(
+            "refine needs predicted markers and joints (a pose-only model has no markers to label)"
+                .into(),
+        );
+    };
+    if markers.len() != split.len() || joints.len() != split.len() {
+        return Err(format!(
+            "{} predicted samples for a split of {} (use --every as the predictions did)",
+            markers.len(),
+            split.len()
+        ));
+    }
+    let mut refiner = Box::new(Refiner::new(config));
+    let mut totals = RefineTotals {
+        samples: split.len(),
+        ..RefineTotals::default()
+    };
+    let mut out_m = Vec::with_capacity(split.len());
+    let mut out_j = Vec::with_capacity(split.len());
+    let mut cloud = Vec::new();
+    for i in 0..split.len() {
+        let drop = dropped.map_or(0, |d| d[i]);
+        cloud.clear();
+        for (p, m) in split.clouds[i].iter().zip(&split.cloud_camera_masks[i]) {
+            cloud.push(CloudPoint {
+                position_world_mm: *p,
+                camera_mask: *m,
+                observation_count: m.count_ones() as u8,
+            });
+        }
+        // As the prediction removed them: points only the dropped cameras saw, unless that
+        // leaves nothing (democap_model.data.Dataset.clouds).
+        if drop != 0 && cloud.iter().any(|p| p.camera_mask & !drop != 0) {
+            cloud.retain(|p| p.camera_mask & !drop != 0);
+        }
+        let mut m: [Vec3; MARKER_COUNT] = markers[i];
+        let mut j: [Vec3; JOINT_COUNT] = joints[i];
+        let s = refiner.refine(&cloud, centres, &mut m, &mut j);
+        totals.triangulated += u64::from(s.triangulated);
+        totals.labelled += u64::from(s.labelled);
+        totals.overflowed += u64::from(s.overflowed);
+        out_m.push(m);
+        out_j.push(j);
+    }
+    Ok((
+        Predictions {
+            markers: Some(out_m),
+            joints: Some(out_j),
+        },
+        totals,
+    ))
+}
+
+/// The refinement's tables (`democap_core::refine::{VISIBILITY, MARKER_MARKER_MM,
+/// JOINT_MARKER_MM}`) counted on a split.
+#[derive(Clone, Debug)]
+pub struct RefineTables {
+    pub samples: usize,
+    /// Per marker and [`democap_core::refine::yaw_bin`] of a camera's direction from the
+    /// body (its true joints): the share of samples where that camera saw the marker, with
+    /// one seen and one unseen sample added to every cell (so no cell is 0 or 1). Every
+    /// camera counts in the bin it stands in.
+    pub visibility: Vec<[f64; democap_core::refine::YAW_BINS]>,
+    /// Mean distance between two markers over the samples where both are known, mm.
+    pub marker_marker_mm: Vec<[f64; MARKER_COUNT]>,
+    /// Mean distance from a joint to a marker, mm.
+    pub joint_marker_mm: Vec<[f64; MARKER_COUNT]>,
+}
+
+/// Counts [`RefineTables`] on the split in `dir` (the training split).
+pub fn refine_tables(
+    dir: &Path,
+    centres: &[Option<Vec3>; MAX_CAMERAS],
+) -> Result<RefineTables, String> {
+    use democap_core::refine::{YAW_BINS, body_forward, yaw_bin};
+    let p = dir.join("marker_seen_by.npy");
+    let bytes = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+    let (shape, seen) = npy::decode::<u8>(&bytes).map_err(|e| format!("{}: {e}", p.display()))?;
+    let truth = DatasetTruth::load(dir)?;
+    let n = truth.len();
+    if shape != [n, MARKER_COUNT] {
+        return Err(format!(
+            "{}: marker_seen_by.npy has shape {shape:?}, expected [{n}, {MARKER_COUNT}]",
+            dir.display()
+        ));
+    }
+    if n == 0 {
+        return Err(format!("{}: the split has no samples", dir.display()));
+    }
+    let mut seen_count = vec![[0u64; YAW_BINS]; MARKER_COUNT];
+    let mut total = [0u64; YAW_BINS];
+    let mut mm = vec![[(0.0f64, 0u64); MARKER_COUNT]; MARKER_COUNT];
+    let mut jm = vec![[(0.0f64, 0u64); MARKER_COUNT]; JOINT_COUNT];
+    for (s, (j, m)) in truth.joints.iter().zip(&truth.markers).enumerate() {
+        let forward = body_forward(j);
+        for (c, centre) in centres.iter().enumerate() {
+            let Some(centre) = centre else { continue };
+            let Some(b) = yaw_bin(forward, j[democap_core::body::joint::HIPS], *centre) else {
+                continue;
+            };
+            total[b] += 1;
+            for (k, count) in seen_count.iter_mut().enumerate() {
+                if seen[s * MARKER_COUNT + k] & (1 << c) != 0 {
+                    count[b] += 1;
+                }
+            }
+        }
+        for (a, row) in mm.iter_mut().enumerate() {
+            for (b, cell) in row.iter_mut().enumerate() {
+                let d = m[a].distance(m[b]);
+                if d.is_finite() {
+                    cell.0 += f64::from(d);
+                    cell.1 += 1;
+                }
+            }
+        }
+        for (a, row) in jm.iter_mut().enumerate() {
+            for (b, cell) in row.iter_mut().enumerate() {
+                let d = j[a].distance(m[b]);
+                if d.is_finite() {
+                    cell.0 += f64::from(d);
+                    cell.1 += 1;
+                }
+            }
+        }
+    }
+    let mean = |rows: Vec<[(f64, u64); MARKER_COUNT]>,
+                what: &str|
+     -> Result<Vec<[f64; MARKER_COUNT]>, String> {
+        rows.iter()
+            .enumerate()
+            .map(|(a, row)| {
+                let mut out = [0.0; MARKER_COUNT];
+                for (b, (sum, count)) in row.iter().enumerate() {
+                    if *count == 0 {
+                        return Err(format!(
+                            "{}: no sample knows {what} {a} and marker {b}",
+                            dir.display()
+                        ));
+                    }
+                    out[b] = sum / *count as f64;
+                }
+                Ok(out)
+            })
+            .collect()
+    };
+    Ok(RefineTables {
+        samples: n,
+        visibility: seen_count
+            .iter()
+            .map(|row| std::array::from_fn(|b| (row[b] as f64 + 1.0) / (total[b] as f64 + 2.0)))
+            .collect(),
+        marker_marker_mm: mean(mm, "marker")?,
+        joint_marker_mm: mean(jm, "joint")?,
+    })
+}
+
+/// The tables as the Rust source of `firmware/core/src/refine/tables.rs`.
+pub fn tables_source(t: &RefineTables, how: &str) -> String {
+    fn rows<const N: usize>(s: &mut String, rows: &[[f64; N]], digits: usize) {
+        for row in rows {
+            let cells: Vec<String> = row.iter().map(|v| format!("{v:.digits$}")).collect();
+            s.push_str(&format!("    [{}],\n", cells.join(", ")));
+        }
+    }
+    let mut s = String::new();
+    s.push_str("//! The refinement's tables: generated, do not edit. Made by\n");
+    s.push_str(&format!("//! `{how}`\n"));
+    s.push_str(&format!(
+        "//! (`democap_tools::refine::refine_tables`, {} samples), in the body's marker and joint order.\n\n",
+        t.samples
+    ));
+    s.push_str("use crate::body::{JOINT_COUNT, MARKER_COUNT};\n\n");
+    s.push_str(
+        "/// Directions from the body, 30 degrees each.\npub const YAW_BINS: usize = 12;\n\n",
+    );
+    s.push_str("/// `VISIBILITY[marker][bin]`: how often a camera in that direction from the body sees\n/// the marker.\n");
+    s.push_str("#[rustfmt::skip]\npub const VISIBILITY: [[f32; YAW_BINS]; MARKER_COUNT] = [\n");
+    rows(&mut s, &t.visibility, 4);
+    s.push_str("];\n\n/// `MARKER_MARKER_MM[a][b]`: mean distance between markers a and b, mm.\n");
+    s.push_str(
+        "#[rustfmt::skip]\npub const MARKER_MARKER_MM: [[f32; MARKER_COUNT]; MARKER_COUNT] = [\n",
+    );
+    rows(&mut s, &t.marker_marker_mm, 1);
+    s.push_str("];\n\n/// `JOINT_MARKER_MM[j][m]`: mean distance from joint j to marker m, mm.\n");
+    s.push_str(
+        "#[rustfmt::skip]\npub const JOINT_MARKER_MM: [[f32; MARKER_COUNT]; JOINT_COUNT] = [\n",
+    );
+    rows(&mut s, &t.joint_marker_mm, 1);
+    s.push_str("];\n");
+    s
+}

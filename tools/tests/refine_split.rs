@@ -1,0 +1,210 @@
+//! `democap-eval refine` on a split made by the real dataset generator (shared data, the
+//! simulated default rig): predictions a few centimetres off come back closer to the truth;
+//! with one camera left nothing can be triangulated; the inputs it cannot use are refused
+//! by name.
+#![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
+
+use std::path::{Path, PathBuf};
+
+use democap_core::body::{JOINT_COUNT, MARKER_COUNT};
+use democap_core::refine::RefineConfig;
+use democap_sim::RigConfig;
+use democap_tools::dataset::{DatasetOptions, Split, generate};
+use democap_tools::eval::{DatasetTruth, Predictions, evaluate};
+use democap_tools::refine::{
+    DROPPED_CAMERAS, camera_centres, dropped_cameras, refine_predictions, refine_tables,
+    tables_source,
+};
+use glam::Vec3;
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("democap-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn split(out: &Path) -> DatasetTruth {
+    generate(&DatasetOptions {
+        data_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"),
+        out_dir: out.to_path_buf(),
+        split: Split::Val,
+        seed: 11,
+        rig: RigConfig::default_rig().unwrap(),
+        limit_clips: Some(2),
+        force: false,
+        progress: false,
+    })
+    .unwrap();
+    DatasetTruth::load(&out.join("val")).unwrap()
+}
+
+/// The truth moved as a model's error moves it: the whole body off by 40 mm in a direction
+/// that turns from sample to sample, plus a different 15 mm per keypoint.
+fn off_by_centimetres(truth: &DatasetTruth) -> Predictions {
+    let wobble = |i: usize, k: usize| {
+        let a = (i * 7 + k * 13) as f32;
+        Vec3::new(a.sin(), (1.3 * a).cos(), (0.7 * a).sin()) * 15.0
+    };
+    let shift = |i: usize| {
+        let a = i as f32 * 0.05;
+        Vec3::new(a.cos(), 0.3, a.sin()).normalize() * 40.0
+    };
+    Predictions {
+        markers: Some(
+            truth
+                .markers
+                .iter()
+                .enumerate()
+                .map(|(i, m)| std::array::from_fn(|k| m[k] + shift(i) + wobble(i, k)))
+                .collect(),
+        ),
+        joints: Some(
+            truth
+                .joints
+                .iter()
+                .enumerate()
+                .map(|(i, j)| std::array::from_fn(|k| j[k] + shift(i) + wobble(i, k + 60)))
+                .collect(),
+        ),
+    }
+}
+
+#[test]
+fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
+    let out = temp("refine");
+    let truth = split(&out);
+    assert!(truth.len() > 100);
+    let centres = camera_centres(&RigConfig::default_rig().unwrap()).unwrap();
+    let pred = off_by_centimetres(&truth);
+    let (refined, totals) =
+        refine_predictions(&truth, &pred, None, &centres, RefineConfig::default()).unwrap();
+    let before = evaluate("off", &truth, &pred).unwrap();
+    let after = evaluate("refined", &truth, &refined).unwrap();
+    let (mb, ma) = (
+        before.markers.as_ref().unwrap().mean_mm,
+        after.markers.as_ref().unwrap().mean_mm,
+    );
+    let (jb, ja) = (
+        before.joints.as_ref().unwrap().mean_mm,
+        after.joints.as_ref().unwrap().mean_mm,
+    );
+    let per_sample = totals.labelled as f64 / totals.samples as f64;
+    assert!(
+        per_sample > 10.0,
+        "{per_sample} labelled markers per sample"
+    );
+    assert!(ma < 0.7 * mb, "markers {mb:.1} -> {ma:.1} mm");
+    assert!(ja < 0.85 * jb, "joints {jb:.1} -> {ja:.1} mm");
+    // The labelled markers sit where two cameras' rays meet: within a few mm of the truth
+    // (the simulated centroid error), far closer than the prediction was.
+    let m = refined.markers.as_ref().unwrap();
+    let close = m
+        .iter()
+        .zip(&truth.markers)
+        .flat_map(|(r, t)| r.iter().zip(t.iter()).map(|(a, b)| a.distance(*b)))
+        .filter(|d| *d < 3.0)
+        .count();
+    let share = close as f64 / (truth.len() * MARKER_COUNT) as f64;
+    assert!(share > 0.2, "{share:.3} of markers within 3 mm");
+
+    // With every camera but one removed there is nothing to triangulate, and nothing moves.
+    let only_camera_0 = vec![0b1110u8; truth.len()];
+    let (same, totals) = refine_predictions(
+        &truth,
+        &pred,
+        Some(&only_camera_0),
+        &centres,
+        RefineConfig::default(),
+    )
+    .unwrap();
+    assert_eq!(totals.triangulated, 0);
+    assert_eq!(same.markers, pred.markers);
+    assert_eq!(same.joints, pred.joints);
+
+    // The tables the refinement is built with, counted on this split: shares between 0 and
+    // 1, a front marker seen from in front far more often than from behind, body distances
+    // symmetric with zeros on the diagonal, a knee marker near the knee joint.
+    let tables = refine_tables(&out.join("val"), &centres).unwrap();
+    assert_eq!(tables.samples, truth.len());
+    assert!(
+        tables
+            .visibility
+            .iter()
+            .flatten()
+            .all(|p| *p > 0.0 && *p < 1.0)
+    );
+    let strn = democap_core::body::marker_index("STRN").unwrap();
+    let c7 = democap_core::body::marker_index("C7").unwrap();
+    let lkne = democap_core::body::marker_index("LKNE").unwrap();
+    assert!(tables.visibility[strn][6] > 5.0 * tables.visibility[strn][0]);
+    assert!(tables.visibility[c7][0] > 5.0 * tables.visibility[c7][6]);
+    for a in 0..MARKER_COUNT {
+        assert_eq!(tables.marker_marker_mm[a][a], 0.0);
+        for b in 0..MARKER_COUNT {
+            assert!((tables.marker_marker_mm[a][b] - tables.marker_marker_mm[b][a]).abs() < 1e-6);
+        }
+    }
+    let knee = tables.joint_marker_mm[democap_core::body::joint::LEFT_LEG][lkne];
+    assert!(knee > 20.0 && knee < 150.0, "{knee} mm");
+    let source = tables_source(&tables, "test");
+    assert!(
+        source.contains("pub const VISIBILITY") && source.contains("pub const JOINT_MARKER_MM")
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn what_refine_cannot_use_is_refused_by_name() {
+    let centres = camera_centres(&RigConfig::default_rig().unwrap()).unwrap();
+    let out = temp("refine-bad");
+    let truth = split(&out);
+    // A pose-only model has no markers to label.
+    let pose_only = Predictions {
+        markers: None,
+        joints: Some(vec![[Vec3::ZERO; JOINT_COUNT]; truth.len()]),
+    };
+    let e = refine_predictions(&truth, &pose_only, None, &centres, RefineConfig::default())
+        .unwrap_err();
+    assert!(e.contains("markers"), "{e}");
+    // Predictions of another length (made with --every) are named with both counts.
+    let short = Predictions {
+        markers: Some(vec![[Vec3::ZERO; MARKER_COUNT]; 3]),
+        joints: Some(vec![[Vec3::ZERO; JOINT_COUNT]; 3]),
+    };
+    let e =
+        refine_predictions(&truth, &short, None, &centres, RefineConfig::default()).unwrap_err();
+    assert!(
+        e.contains('3') && e.contains(&truth.len().to_string()),
+        "{e}"
+    );
+    // A 3-camera prediction without the file naming the removed cameras.
+    let dir = out.join("pred");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("meta.json"), r#"{"cameras": 3, "every": 1}"#).unwrap();
+    let e = dropped_cameras(&dir, truth.len()).unwrap_err();
+    assert!(
+        e.contains(DROPPED_CAMERAS) && e.contains("3 cameras"),
+        "{e}"
+    );
+    // A mask file of the wrong length.
+    std::fs::write(
+        dir.join(DROPPED_CAMERAS),
+        democap_tools::npy::encode(&[2], &[1u8, 2]).unwrap(),
+    )
+    .unwrap();
+    let e = dropped_cameras(&dir, truth.len()).unwrap_err();
+    assert!(e.contains("expected"), "{e}");
+    // Four cameras and no file: nothing was removed.
+    std::fs::remove_file(dir.join(DROPPED_CAMERAS)).unwrap();
+    std::fs::write(dir.join("meta.json"), r#"{"cameras": 4, "every": 1}"#).unwrap();
+    assert_eq!(dropped_cameras(&dir, truth.len()).unwrap(), None);
+    // A bad configuration value is named.
+    let bad = RefineConfig {
+        field_scale_mm: 0.0,
+        ..RefineConfig::default()
+    };
+    let e =
+        refine_predictions(&truth, &off_by_centimetres(&truth), None, &centres, bad).unwrap_err();
+    assert!(e.contains("field_scale_mm"), "{e}");
+    let _ = std::fs::remove_dir_all(&out);
+}
