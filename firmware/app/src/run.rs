@@ -253,6 +253,8 @@ struct EmitStats {
     marker_error_mm_sum: f64,
     joint_error_mm_sum: f64,
     error_frames: u64,
+    /// Markers the refinement placed by two cameras' rays, summed over the solved sets.
+    measured_markers: u64,
     /// Allocations inside one model call: fewest and most seen (with the counting allocator).
     model_allocations_min: u64,
     model_allocations_max: u64,
@@ -282,6 +284,7 @@ impl Default for EmitStats {
             marker_error_mm_sum: 0.0,
             joint_error_mm_sum: 0.0,
             error_frames: 0,
+            measured_markers: 0,
             model_allocations_min: u64::MAX,
             model_allocations_max: 0,
             pool_allocations_min: u64::MAX,
@@ -319,6 +322,9 @@ pub struct RunReport {
     /// Mean error of the solved markers / joints against the simulator's truth, mm.
     pub marker_error_mm: f64,
     pub joint_error_mm: f64,
+    /// Mean number of markers per solved set that the refinement placed by two cameras'
+    /// rays (0 with `--no-refine`).
+    pub measured_markers_per_set: f64,
     /// System allocations per model call after warm-up (min, max): zero with the pool.
     pub model_allocations_per_call: (u64, u64),
     /// Allocations per model call served by the model pool after warm-up (min, max).
@@ -732,6 +738,7 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
             if solved {
                 st.solved += 1;
                 st.model_nanos += model_nanos;
+                st.measured_markers += u64::from(solver.last_refine.labelled);
                 if errors.0.is_finite() && errors.1.is_finite() {
                     st.marker_error_mm_sum += errors.0 as f64;
                     st.joint_error_mm_sum += errors.1 as f64;
@@ -1674,9 +1681,10 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 let emitted_now = st.emitted - last_emitted;
                 let model_line = if solve_thread.is_some() {
                     format!(
-                        " processing p50={proc_p50:.2}ms p99={proc_p99:.2}ms out={:.1}/s model={:.2}ms err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
+                        " processing p50={proc_p50:.2}ms p99={proc_p99:.2}ms out={:.1}/s model={:.2}ms measured={:.1} err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
                         emitted_now as f64 / span,
                         st.model_nanos as f64 / st.solved.max(1) as f64 / 1e6,
+                        st.measured_markers as f64 / st.solved.max(1) as f64,
                         st.marker_error_mm_sum / st.error_frames.max(1) as f64,
                         st.joint_error_mm_sum / st.error_frames.max(1) as f64,
                         st.not_solved,
@@ -1855,6 +1863,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 mean_model_ms: st.model_nanos as f64 / st.solved.max(1) as f64 / 1e6,
                 marker_error_mm: st.marker_error_mm_sum / st.error_frames.max(1) as f64,
                 joint_error_mm: st.joint_error_mm_sum / st.error_frames.max(1) as f64,
+                measured_markers_per_set: st.measured_markers as f64 / st.solved.max(1) as f64,
                 model_allocations_per_call: (
                     if st.model_allocations_min == u64::MAX {
                         0

@@ -1,0 +1,122 @@
+//! The refinement with the cameras' rays runs in `democap run`'s loop: with it (the default)
+//! a solved frame set carries markers placed by two cameras' rays, named by those two
+//! cameras in the frame's camera masks; with `--no-refine` none are (the model's output goes
+//! out as it is). Its accuracy is measured by `democap-eval refine` on the dataset splits
+//! (model/README.md), not here.
+
+#![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
+
+use std::sync::{Arc, Mutex};
+
+use democap::RunArgs;
+use democap_core::wire::FLAG_NOT_SOLVED;
+use democap_tests::{FP32_MODEL, receive};
+
+/// The two loop runs take the same cores; one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// (report, solved frames received, markers with exactly two cameras in their mask)
+fn run(no_refine: bool) -> (democap::run::RunReport, u64, u64) {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let counts = Arc::new(Mutex::new((0u64, 0u64)));
+    let c = counts.clone();
+    let (port, receiver) = receive(move |d| {
+        if d.flags & FLAG_NOT_SOLVED != 0 {
+            return;
+        }
+        let mut n = c.lock().unwrap();
+        n.0 += 1;
+        n.1 += d
+            .frame
+            .markers
+            .iter()
+            .filter(|m| m.camera_mask.count_ones() == 2)
+            .count() as u64;
+    });
+    let args = RunArgs {
+        frames: Some(90),
+        // The fp32 file: the same on every host (int8 is slow on some), and what the
+        // refinement gets makes no difference to it.
+        model: FP32_MODEL.into(),
+        no_refine,
+        set_deadline_ms: Some(2000.0),
+        udp: format!("127.0.0.1:{port}"),
+        http: "off".into(),
+        discovery: "off".into(),
+        status_interval_secs: 60.0,
+        ..RunArgs::default()
+    };
+    let report = democap::run::run_with_report(&args).unwrap();
+    receiver.join().unwrap();
+    let n = *counts.lock().unwrap();
+    (report, n.0, n.1)
+}
+
+#[test]
+fn solved_frames_carry_markers_measured_by_two_cameras_unless_refinement_is_off() {
+    let (refined, solved, two_camera_markers) = run(false);
+    assert!(solved >= 10, "{solved} solved frames received");
+    assert!(
+        refined.measured_markers_per_set > 5.0,
+        "{} markers per set placed by two cameras' rays",
+        refined.measured_markers_per_set
+    );
+    // Each of them names its two cameras on the wire (a marker the model placed near a
+    // merged two-camera cloud point may too, so at least as many).
+    assert!(
+        two_camera_markers as f64 >= 0.9 * refined.measured_markers_per_set * solved as f64,
+        "{two_camera_markers} two-camera markers in {solved} frames"
+    );
+
+    let refined_per_frame = two_camera_markers as f64 / solved as f64;
+
+    let (plain, solved, two_camera_markers) = run(true);
+    assert!(solved >= 10, "{solved} solved frames received");
+    assert_eq!(plain.measured_markers_per_set, 0.0);
+    // Without the refinement a two-camera mask comes only from the rare merged cloud point
+    // (0.35 % of the points in the datasets).
+    let plain_per_frame = two_camera_markers as f64 / solved as f64;
+    assert!(
+        plain_per_frame < 0.25 * refined_per_frame,
+        "two-camera markers per frame: {plain_per_frame:.2} unrefined, {refined_per_frame:.2} refined"
+    );
+}
+
+#[test]
+fn the_config_file_turns_it_off_and_a_flag_given_wins() {
+    let dir = std::env::temp_dir().join(format!("democap-refine-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("democap.toml");
+    let with = |text: &str, no_refine: bool| {
+        std::fs::write(&cfg, text).unwrap();
+        democap::config::settings(&RunArgs {
+            config: Some(cfg.clone()),
+            no_refine,
+            ..RunArgs::default()
+        })
+    };
+    assert!(
+        with("[model]\nrefine = false\n", false)
+            .unwrap()
+            .args
+            .no_refine
+    );
+    assert!(
+        !with("[model]\nrefine = true\n", false)
+            .unwrap()
+            .args
+            .no_refine
+    );
+    assert!(!with("", false).unwrap().args.no_refine, "on by default");
+    // `--no-refine` on the command line wins over the file.
+    assert!(
+        with("[model]\nrefine = true\n", true)
+            .unwrap()
+            .args
+            .no_refine
+    );
+    // A value that is not a boolean is refused, naming the key.
+    let e = with("[model]\nrefine = \"sometimes\"\n", false).unwrap_err();
+    assert!(e.to_string().contains("refine"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
