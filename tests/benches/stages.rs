@@ -139,9 +139,20 @@ fn main() {
     timings.push(time("refine: triangulate + label + carry", 2000, || {
         let mut m = stand_in;
         let mut j = [centroid; JOINT_COUNT];
-        let s = refiner.refine(pts, &centres, &mut m, &mut j);
+        let s = refiner.refine(pts, &centres, &mut m, &mut j, false);
         refined = (s.triangulated, s.labelled);
     }));
+    // The same cloud again and again, each call following the last: the tracks hold every
+    // measured marker (the tracking pass and the rays of the unused points on top).
+    timings.push(time(
+        "refine: the same, following the last set (tracking)",
+        2000,
+        || {
+            let mut m = stand_in;
+            let mut j = [centroid; JOINT_COUNT];
+            refiner.refine(pts, &centres, &mut m, &mut j, true)
+        },
+    ));
     let ncfg = NormalizationConfig::default();
     let mut normalized: Vec<Vec3> = Vec::with_capacity(256);
     timings.push(time("normalize (T_N + apply)", 2000, || {

@@ -164,6 +164,10 @@ pub struct DatasetTruth {
     pub clouds: Vec<Vec<Vec3>>,
     /// Per sample, per raw cloud point: bit c set when camera c saw it.
     pub cloud_camera_masks: Vec<Vec<u8>>,
+    /// Per sample: its clip (index into the index's clips) and its index in the whole split
+    /// (samples of one clip are its consecutive frames at the split's rate).
+    pub clip: Vec<i32>,
+    pub sample_index: Vec<usize>,
 }
 
 fn read_npy<T: npy::Element>(dir: &Path, name: &str) -> Result<(Vec<usize>, Vec<T>), String> {
@@ -268,6 +272,8 @@ impl DatasetTruth {
             action,
             clouds,
             cloud_camera_masks,
+            clip: clip_of,
+            sample_index: (0..n).collect(),
         })
     }
 
@@ -295,6 +301,8 @@ impl DatasetTruth {
             action: pick(self.action, stride),
             clouds: pick(self.clouds, stride),
             cloud_camera_masks: pick(self.cloud_camera_masks, stride),
+            clip: pick(self.clip, stride),
+            sample_index: pick(self.sample_index, stride),
         })
     }
 
@@ -669,6 +677,8 @@ mod tests {
             action: vec!["walk".into(), "kick".into()],
             clouds: vec![Vec::new(); 2],
             cloud_camera_masks: vec![Vec::new(); 2],
+            clip: vec![0, 0],
+            sample_index: vec![0, 1],
         }
     }
 

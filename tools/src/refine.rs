@@ -74,6 +74,8 @@ pub struct RefineTotals {
     pub samples: usize,
     pub triangulated: u64,
     pub labelled: u64,
+    pub tracked: u64,
+    pub ray_tracked: u64,
     pub overflowed: u64,
 }
 
@@ -125,7 +127,14 @@ pub fn refine_predictions(
         }
         let mut m: [Vec3; MARKER_COUNT] = markers[i];
         let mut j: [Vec3; JOINT_COUNT] = joints[i];
-        let s = refiner.refine(&cloud, centres, &mut m, &mut j);
+        // Tracking carries labels over between consecutive samples of one clip only (its
+        // consecutive frames at the split's rate; not across `--every` gaps).
+        let follows = i > 0
+            && split.clip[i] == split.clip[i - 1]
+            && split.sample_index[i] == split.sample_index[i - 1] + 1;
+        let s = refiner.refine(&cloud, centres, &mut m, &mut j, follows);
+        totals.tracked += u64::from(s.tracked);
+        totals.ray_tracked += u64::from(s.ray_tracked);
         totals.triangulated += u64::from(s.triangulated);
         totals.labelled += u64::from(s.labelled);
         totals.overflowed += u64::from(s.overflowed);

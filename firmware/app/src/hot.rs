@@ -203,6 +203,8 @@ pub struct Solver {
     pub refiner: Option<Box<Refiner>>,
     /// What the last refinement did.
     pub last_refine: RefineStats,
+    /// The sequence number of the last frame set refined.
+    last_refined: Option<u32>,
     calls: u64,
     keypoints: [[f32; 3]; KEYPOINT_COUNT],
     confidence: [f32; KEYPOINT_COUNT],
@@ -218,6 +220,7 @@ impl Solver {
             fail_every: None,
             refiner: Some(Box::new(Refiner::new(RefineConfig::default()))),
             last_refine: RefineStats::default(),
+            last_refined: None,
             calls: 0,
             keypoints: [[0.0; 3]; KEYPOINT_COUNT],
             confidence: [0.0; KEYPOINT_COUNT],
@@ -261,12 +264,16 @@ impl Solver {
         }
         self.last_refine = RefineStats::default();
         if let Some(r) = self.refiner.as_mut() {
+            // Tracking carries labels over only from the frame set right before this one.
+            let follows = self.last_refined == Some(job.sequence.wrapping_sub(1));
             self.last_refine = r.refine(
                 &job.cloud,
                 &job.camera_centres_world_mm,
                 &mut self.markers,
                 &mut self.joints,
+                follows,
             );
+            self.last_refined = Some(job.sequence);
         }
         let q = joint_orientations(&self.joints, &self.markers);
         let frame = &mut job.frame;
@@ -274,13 +281,10 @@ impl Solver {
         frame.joints.clear();
         let conf = |c: f32| (c.clamp(0.0, 1.0) * 255.0).round() as u8;
         for (i, m) in self.markers.iter().enumerate() {
-            let measured = self
-                .refiner
-                .as_ref()
-                .and_then(|r| r.label_of(i))
-                .map(|t| t.camera_mask);
-            // A marker placed by two cameras' rays names those cameras; any other, the
-            // cameras of the nearest raw point within the gate.
+            let measured = self.refiner.as_ref().and_then(|r| r.measured_by(i));
+            // A marker placed by two cameras' rays names those cameras, one placed on one
+            // camera's ray by tracking that camera; any other, the cameras of the nearest
+            // raw point within the gate.
             let mask = measured.unwrap_or_else(|| {
                 let mut mask = 0u8;
                 let mut best = OBSERVED_GATE_MM * OBSERVED_GATE_MM;

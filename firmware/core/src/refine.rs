@@ -26,6 +26,13 @@
 //!    centimetres off follows the markers measured on it.
 //! 4. Steps 2-3 run `rounds` times, each round labelling against the previous round's
 //!    markers.
+//! 5. **Track** (when the caller says this frame set follows the last one it refined): before
+//!    step 2, a marker that was measured in the last frame set keeps its label on the
+//!    triangulated point within `track_gate_mm` of where its last two frame sets put it
+//!    (moving on at the same velocity); after step 4, such a marker that no two cameras saw
+//!    now but one camera did takes the point of that camera's ray nearest that place (within
+//!    `ray_track_gate_mm` of the ray), its distance along the ray weighed between the
+//!    prediction (`track_sigma_mm`) and the measured depth.
 //!
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
@@ -71,6 +78,14 @@ pub struct RefineConfig {
     pub visibility_weight_mm: f32,
     /// Added to the product of the two cameras' visibilities before the logarithm.
     pub visibility_floor: f32,
+    /// A tracked marker keeps its label on a triangulated point this close to where its
+    /// motion puts it, mm.
+    pub track_gate_mm: f32,
+    /// A tracked marker takes a single camera's ray passing this close to where its motion
+    /// puts it, mm.
+    pub ray_track_gate_mm: f32,
+    /// How far a tracked marker's motion may be off, standard deviation, mm.
+    pub track_sigma_mm: f32,
 }
 
 impl Default for RefineConfig {
@@ -86,6 +101,9 @@ impl Default for RefineConfig {
             rounds: 2,
             visibility_weight_mm: 20.0,
             visibility_floor: 1e-3,
+            track_gate_mm: 30.0,
+            ray_track_gate_mm: 15.0,
+            track_sigma_mm: 10.0,
         }
     }
 }
@@ -112,6 +130,9 @@ impl RefineConfig {
             ("depth_gate_sigmas", self.depth_gate_sigmas),
             ("label_gate_mm", self.label_gate_mm),
             ("field_scale_mm", self.field_scale_mm),
+            ("track_gate_mm", self.track_gate_mm),
+            ("ray_track_gate_mm", self.ray_track_gate_mm),
+            ("track_sigma_mm", self.track_sigma_mm),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -139,8 +160,12 @@ impl RefineConfig {
 pub struct RefineStats {
     /// Markers placed by two cameras' rays.
     pub triangulated: u16,
-    /// Of those, paired with a predicted marker.
+    /// Of those, paired with a predicted marker (tracked ones included).
     pub labelled: u16,
+    /// Of the labelled, kept from the last frame set by tracking.
+    pub tracked: u16,
+    /// Markers placed on one camera's ray by tracking.
+    pub ray_tracked: u16,
     /// Triangulation candidates or points left out for lack of room.
     pub overflowed: u32,
 }
@@ -179,6 +204,15 @@ pub struct Refiner {
     label: [Option<u8>; MARKER_COUNT],
     /// Per camera id: the [`VISIBILITY`] column of the camera's direction from the body.
     yaw_bin: [Option<u8>; MAX_CAMERAS],
+    /// Labels kept by tracking in this call (the rounds do not change them).
+    fixed: [bool; MARKER_COUNT],
+    /// Per marker: the camera mask of the single-camera point it was placed on by tracking.
+    ray_mask: [u8; MARKER_COUNT],
+    /// The last two refined frame sets' markers and which of them were measured.
+    last: [Vec3; MARKER_COUNT],
+    last_measured: [bool; MARKER_COUNT],
+    before: [Vec3; MARKER_COUNT],
+    before_measured: [bool; MARKER_COUNT],
 }
 
 /// The [`VISIBILITY`] column of a camera at `camera_world_mm` seen from a body at `hips`
@@ -239,7 +273,43 @@ impl Refiner {
             predicted: [Vec3::ZERO; MARKER_COUNT],
             label: [None; MARKER_COUNT],
             yaw_bin: [None; MAX_CAMERAS],
+            fixed: [false; MARKER_COUNT],
+            ray_mask: [0; MARKER_COUNT],
+            last: [Vec3::ZERO; MARKER_COUNT],
+            last_measured: [false; MARKER_COUNT],
+            before: [Vec3::ZERO; MARKER_COUNT],
+            before_measured: [false; MARKER_COUNT],
         }
+    }
+
+    /// Forgets the tracks (the next frame set does not follow the last one).
+    pub fn forget(&mut self) {
+        self.last_measured = [false; MARKER_COUNT];
+        self.before_measured = [false; MARKER_COUNT];
+    }
+
+    /// The cameras that measured marker `i` in the last call: the two whose rays met at it,
+    /// or the one whose ray tracking placed it on; `None` for a marker the model and the
+    /// field placed.
+    pub fn measured_by(&self, marker: usize) -> Option<u8> {
+        if let Some(t) = self.label_of(marker) {
+            return Some(t.camera_mask);
+        }
+        self.ray_mask.get(marker).copied().filter(|m| *m != 0)
+    }
+
+    /// Where tracking expects marker `i` (it was measured in the last frame set), moving on
+    /// at its last velocity when it was measured in the one before too.
+    fn expected(&self, i: usize) -> Option<Vec3> {
+        if !self.last_measured[i] {
+            return None;
+        }
+        let p = self.last[i];
+        Some(if self.before_measured[i] {
+            p + (p - self.before[i])
+        } else {
+            p
+        })
     }
 
     /// The triangulated markers of the last [`Self::refine`] call.
@@ -344,18 +414,27 @@ impl Refiner {
         stats
     }
 
-    /// Steps 1-4: refines the model's `markers` and `joints` (world mm) in place with the
-    /// cloud's rays. Without a triangulated point near any marker nothing moves.
+    /// Steps 1-5: refines the model's `markers` and `joints` (world mm) in place with the
+    /// cloud's rays. `follows_previous`: this frame set comes right after the one of the
+    /// last call (tracking carries labels over; `false` forgets the tracks). Without a
+    /// measured marker nothing moves.
     pub fn refine(
         &mut self,
         cloud: &[CloudPoint],
         camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
         markers: &mut [Vec3; MARKER_COUNT],
         joints: &mut [Vec3; JOINT_COUNT],
+        follows_previous: bool,
     ) -> RefineStats {
+        if !follows_previous {
+            self.forget();
+        }
         let mut stats = self.triangulate(cloud, camera_centres_world_mm);
         self.label = [None; MARKER_COUNT];
-        if self.triangulated.is_empty() || markers.iter().any(|m| !m.is_finite()) {
+        self.fixed = [false; MARKER_COUNT];
+        self.ray_mask = [0; MARKER_COUNT];
+        if markers.iter().any(|m| !m.is_finite()) {
+            self.forget();
             return stats;
         }
         self.predicted = *markers;
@@ -368,8 +447,15 @@ impl Refiner {
                     .map(|b| b as u8);
             }
         }
-        let mut labelled = 0u16;
+        stats.tracked = self.track_round();
+        let mut labelled = stats.tracked;
+        if labelled > 0 {
+            self.place(markers);
+        }
         for _ in 0..self.config.rounds {
+            if self.triangulated.is_empty() {
+                break;
+            }
             let previous = self.label;
             let now = self.label_round(markers);
             if now == 0 {
@@ -378,12 +464,7 @@ impl Refiner {
                 break;
             }
             labelled = now;
-            for (i, m) in markers.iter_mut().enumerate() {
-                *m = match self.label[i] {
-                    Some(k) => self.triangulated[k as usize].position_world_mm,
-                    None => self.predicted[i] + self.field(&MARKER_MARKER_MM[i]),
-                };
-            }
+            self.place(markers);
         }
         if labelled > 0 {
             for (j, distances) in joints.iter_mut().zip(JOINT_MARKER_MM.iter()) {
@@ -393,18 +474,162 @@ impl Refiner {
             }
         }
         stats.labelled = labelled;
+        stats.ray_tracked = self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
+        self.before = self.last;
+        self.before_measured = self.last_measured;
+        self.last = *markers;
+        for i in 0..MARKER_COUNT {
+            self.last_measured[i] = self.label[i].is_some() || self.ray_mask[i] != 0;
+        }
         stats
+    }
+
+    /// Labelled markers at their triangulated points, the others carried by the field.
+    fn place(&self, markers: &mut [Vec3; MARKER_COUNT]) {
+        for (i, m) in markers.iter_mut().enumerate() {
+            *m = match self.label[i] {
+                Some(k) => self.triangulated[k as usize].position_world_mm,
+                None => self.predicted[i] + self.field(&MARKER_MARKER_MM[i]),
+            };
+        }
+    }
+
+    /// Step 5, first half: the tracked markers keep their labels on the triangulated points
+    /// nearest where they are expected, closest first.
+    fn track_round(&mut self) -> u16 {
+        self.pairings.clear();
+        let gate2 = self.config.track_gate_mm * self.config.track_gate_mm;
+        for i in 0..MARKER_COUNT {
+            let Some(e) = self.expected(i) else { continue };
+            for (k, t) in self.triangulated.iter().enumerate() {
+                let d2 = e.distance_squared(t.position_world_mm);
+                if d2 < gate2 {
+                    // Capacity MARKER_COUNT * MAX_TRIANGULATED: cannot fail.
+                    let _ = self.pairings.push(Pairing {
+                        cost_mm: sqrt(d2),
+                        marker: i as u8,
+                        point: k as u8,
+                    });
+                }
+            }
+        }
+        self.pairings
+            .sort_unstable_by(|x, y| x.cost_mm.total_cmp(&y.cost_mm));
+        let mut point_taken = [false; MAX_TRIANGULATED];
+        let mut kept = 0;
+        for p in &self.pairings {
+            let (i, k) = (p.marker as usize, p.point as usize);
+            if self.label[i].is_some() || point_taken[k] {
+                continue;
+            }
+            self.label[i] = Some(p.point);
+            self.fixed[i] = true;
+            point_taken[k] = true;
+            kept += 1;
+        }
+        kept
+    }
+
+    /// Step 5, second half: tracked markers that no two cameras measured now, placed on the
+    /// single-camera rays passing nearest where they are expected, closest first.
+    fn track_rays(
+        &mut self,
+        cloud: &[CloudPoint],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+        markers: &mut [Vec3; MARKER_COUNT],
+        stats: &mut RefineStats,
+    ) -> u16 {
+        self.pairings.clear();
+        let n = cloud.len().min(self.used.len());
+        for i in 0..MARKER_COUNT {
+            if self.label[i].is_some() {
+                continue;
+            }
+            let Some(e) = self.expected(i) else { continue };
+            for (k, p) in cloud.iter().enumerate().take(n) {
+                if self.used[k] {
+                    continue;
+                }
+                let Some(c) = single_camera(p.camera_mask) else {
+                    continue;
+                };
+                let Some(o) = camera_centres_world_mm.get(c).copied().flatten() else {
+                    continue;
+                };
+                let Some(u) = (p.position_world_mm - o).try_normalize() else {
+                    continue;
+                };
+                let rel = e - o;
+                let along = rel.dot(u);
+                let off_ray = (rel - u * along).length();
+                if along > 0.0
+                    && off_ray < self.config.ray_track_gate_mm
+                    && self
+                        .pairings
+                        .push(Pairing {
+                            cost_mm: off_ray,
+                            marker: i as u8,
+                            point: k as u8,
+                        })
+                        .is_err()
+                {
+                    stats.overflowed += 1;
+                }
+            }
+        }
+        self.pairings
+            .sort_unstable_by(|x, y| x.cost_mm.total_cmp(&y.cost_mm));
+        let mut point_taken = [false; crate::fuse::MAX_CLOUD_POINTS];
+        let mut placed = 0;
+        let prior_w = 1.0 / (self.config.track_sigma_mm * self.config.track_sigma_mm);
+        for p in &self.pairings {
+            let (i, k) = (p.marker as usize, p.point as usize);
+            if self.ray_mask[i] != 0 || point_taken[k] {
+                continue;
+            }
+            let Some(e) = self.expected(i) else { continue };
+            let point = cloud[k];
+            let Some(o) = single_camera(point.camera_mask)
+                .and_then(|c| camera_centres_world_mm.get(c).copied().flatten())
+            else {
+                continue;
+            };
+            let v = point.position_world_mm - o;
+            let measured = v.length();
+            let u = v / measured;
+            let sigma = self.depth_sigma_mm(measured);
+            let depth_w = 1.0 / (sigma * sigma);
+            let along = ((e - o).dot(u) * prior_w + measured * depth_w) / (prior_w + depth_w);
+            markers[i] = o + u * along;
+            self.ray_mask[i] = point.camera_mask;
+            point_taken[k] = true;
+            placed += 1;
+        }
+        placed
     }
 
     /// Pairs the current markers with the triangulated points, closest first.
     fn label_round(&mut self, current: &[Vec3; MARKER_COUNT]) -> u16 {
         self.pairings.clear();
-        self.label = [None; MARKER_COUNT];
+        let mut point_taken = [false; MAX_TRIANGULATED];
+        let mut labelled = 0;
+        for i in 0..MARKER_COUNT {
+            match self.label[i] {
+                Some(k) if self.fixed[i] => {
+                    point_taken[k as usize] = true;
+                    labelled += 1;
+                }
+                _ => self.label[i] = None,
+            }
+        }
         let gate2 = self.config.label_gate_mm * self.config.label_gate_mm;
         for (i, m) in current.iter().enumerate() {
+            if self.fixed[i] {
+                continue;
+            }
             for (k, t) in self.triangulated.iter().enumerate() {
                 let d2 = m.distance_squared(t.position_world_mm);
-                if d2 < gate2 {
+                if d2 < gate2 && !point_taken[k] {
                     // Capacity MARKER_COUNT * MAX_TRIANGULATED: cannot fail.
                     let _ = self.pairings.push(Pairing {
                         cost_mm: sqrt(d2) + self.visibility_cost_mm(i, t.camera_mask),
@@ -416,8 +641,6 @@ impl Refiner {
         }
         self.pairings
             .sort_unstable_by(|x, y| x.cost_mm.total_cmp(&y.cost_mm));
-        let mut point_taken = [false; MAX_TRIANGULATED];
-        let mut labelled = 0;
         for p in &self.pairings {
             let (i, k) = (p.marker as usize, p.point as usize);
             if self.label[i].is_some() || point_taken[k] {
@@ -570,7 +793,7 @@ mod tests {
             let _ = cloud.push(seen(1, truth[i], n as f32 - 25.0));
         }
         let mut r = Refiner::new(RefineConfig::default());
-        let s = r.refine(&cloud, &centres(), &mut markers, &mut joints);
+        let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
         assert_eq!((s.triangulated, s.labelled), (9, 9));
         for &i in &leg {
             assert!(markers[i].distance(truth[i]) < 0.01, "marker {i}");
@@ -598,7 +821,7 @@ mod tests {
         let (m0, j0) = (markers, joints);
         let cloud = [seen(0, Vec3::new(0.0, 1000.0, 0.0), 0.0)];
         let mut r = Refiner::new(RefineConfig::default());
-        let s = r.refine(&cloud, &centres(), &mut markers, &mut joints);
+        let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
         assert_eq!((s.triangulated, s.labelled), (0, 0));
         assert_eq!((markers, joints), (m0, j0));
     }
@@ -650,7 +873,7 @@ mod tests {
                 rounds: 1,
                 ..RefineConfig::default()
             });
-            let s = r.refine(&cloud, &centres(), &mut markers, &mut j);
+            let s = r.refine(&cloud, &centres(), &mut markers, &mut j, false);
             assert_eq!((s.triangulated, s.labelled), (2, 1));
             markers[strn]
         };
@@ -662,6 +885,75 @@ mod tests {
             run(20.0).distance(front) < 0.01,
             "the prior picks the cameras in front"
         );
+    }
+
+    #[test]
+    fn a_tracked_marker_keeps_its_point_where_the_model_would_have_given_it_away() {
+        let a = Vec3::new(0.0, 1000.0, 0.0);
+        let b = Vec3::new(90.0, 1000.0, 0.0);
+        let cloud = [
+            seen(0, a, 20.0),
+            seen(1, a, -30.0),
+            seen(0, b, 10.0),
+            seen(1, b, 15.0),
+        ];
+        let mut joints = [Vec3::new(0.0, 950.0, 0.0); JOINT_COUNT];
+        // Frame 1: the model puts markers 0 and 1 near their points.
+        let frame1 = |m: &mut [Vec3; MARKER_COUNT]| {
+            *m = [Vec3::new(0.0, 5000.0, 0.0); MARKER_COUNT];
+            m[0] = a + Vec3::new(10.0, 0.0, 0.0);
+            m[1] = b + Vec3::new(-10.0, 0.0, 0.0);
+        };
+        // Frame 2: the model swaps them, nearly: marker 0 lands next to b, marker 1 next to a.
+        let frame2 = |m: &mut [Vec3; MARKER_COUNT]| {
+            *m = [Vec3::new(0.0, 5000.0, 0.0); MARKER_COUNT];
+            m[0] = b - Vec3::new(5.0, 0.0, 0.0);
+            m[1] = a + Vec3::new(5.0, 0.0, 0.0);
+        };
+        let mut r = Refiner::new(RefineConfig::default());
+        let mut m = [Vec3::ZERO; MARKER_COUNT];
+        frame1(&mut m);
+        let s = r.refine(&cloud, &centres(), &mut m, &mut joints, false);
+        assert_eq!((s.labelled, s.tracked), (2, 0));
+        assert!(m[0].distance(a) < 0.01 && m[1].distance(b) < 0.01);
+        // The next frame set: the tracks hold the labels against the model's swap.
+        frame2(&mut m);
+        let s = r.refine(&cloud, &centres(), &mut m, &mut joints, true);
+        assert_eq!((s.labelled, s.tracked), (2, 2));
+        assert!(m[0].distance(a) < 0.01 && m[1].distance(b) < 0.01);
+        // Not following (a dropped set): the model's labels are taken, swapped.
+        frame2(&mut m);
+        let s = r.refine(&cloud, &centres(), &mut m, &mut joints, false);
+        assert_eq!((s.labelled, s.tracked), (2, 0));
+        assert!(m[0].distance(b) < 0.01 && m[1].distance(a) < 0.01);
+    }
+
+    #[test]
+    fn a_tracked_marker_one_camera_sees_is_placed_on_its_ray() {
+        let a = Vec3::new(0.0, 1000.0, 0.0);
+        let mut joints = [Vec3::new(0.0, 950.0, 0.0); JOINT_COUNT];
+        let mut m = [Vec3::new(0.0, 5000.0, 0.0); MARKER_COUNT];
+        m[0] = a + Vec3::new(30.0, 0.0, 0.0);
+        let mut r = Refiner::new(RefineConfig::default());
+        let both = [seen(0, a, 20.0), seen(1, a, -30.0)];
+        let s = r.refine(&both, &centres(), &mut m, &mut joints, false);
+        assert_eq!(s.labelled, 1);
+        assert_eq!(r.measured_by(0), Some(0b11));
+        // Next set: only camera 1 sees it, 60 mm too far along its ray; the model is 50 mm off.
+        let one = [seen(1, a, 60.0)];
+        m[0] = a + Vec3::new(0.0, 50.0, 0.0);
+        let s = r.refine(&one, &centres(), &mut m, &mut joints, true);
+        assert_eq!((s.labelled, s.ray_tracked), (0, 1));
+        assert_eq!(r.measured_by(0), Some(0b10));
+        // Across the ray exact, along it mostly the track's (sigma 10 mm against the depth's
+        // 16.7 x 2.2^2 + 5 = 86 mm at this distance).
+        assert!(m[0].distance(a) < 5.0, "{} mm", m[0].distance(a));
+        // Without the track the ray is not used, and the marker stays where the model put it.
+        m[0] = a + Vec3::new(0.0, 50.0, 0.0);
+        let s = r.refine(&one, &centres(), &mut m, &mut joints, false);
+        assert_eq!(s.ray_tracked, 0);
+        assert_eq!(r.measured_by(0), None);
+        assert!(m[0].distance(a + Vec3::new(0.0, 50.0, 0.0)) < 1e-3);
     }
 
     #[test]
