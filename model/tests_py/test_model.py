@@ -417,6 +417,26 @@ class Training(unittest.TestCase):
             self.assertFalse((out / "pred_markers_mm.npy").exists())
             self.assertTrue((out / "pred_joints_mm.npy").is_file())
 
+    def test_a_fewer_camera_prediction_names_the_cameras_it_removed(self):
+        from democap_model.data import camera_drops
+        from democap_model.predict import dropped_camera_masks, write_predictions
+        # The masks are the bits of run_split's drops, for the samples it predicted.
+        drops = camera_drops(40, 3)
+        masks = dropped_camera_masks(40, 3, 4, 10)
+        self.assertEqual(masks.dtype, np.uint8)
+        self.assertEqual(masks.tolist(), [1 << drops[i][0] for i in range(0, 40, 4)])
+        two = dropped_camera_masks(40, 2, 1, 40)
+        self.assertTrue(all(bin(int(m)).count("1") == 2 for m in two))
+        self.assertIsNone(dropped_camera_masks(40, 4, 1, 40))
+        with tempfile.TemporaryDirectory() as t:
+            out = pathlib.Path(t) / "p"
+            joints = np.zeros((10, 19, 3), np.float32)
+            write_predictions(out, np.zeros((10, 53, 3), np.float32), joints, {}, masks)
+            self.assertEqual(np.load(out / "dropped_cameras.npy").tolist(), masks.tolist())
+            # Predicted again from all four cameras: the old file goes.
+            write_predictions(out, np.zeros((10, 53, 3), np.float32), joints, {})
+            self.assertFalse((out / "dropped_cameras.npy").exists())
+
     def test_checkpoints_from_before_the_arch_field_are_the_staged_network(self):
         old = {"width": 24, "stages": 2, "markers": True, "views": 2, "stem_width": 16}
         self.assertEqual(NetConfig.from_dict(old), NetConfig(width=24))
