@@ -83,7 +83,7 @@ fn solved_frames_carry_markers_measured_by_two_cameras_unless_refinement_is_off(
 }
 
 #[test]
-fn the_config_file_turns_it_off_and_a_flag_given_wins() {
+fn the_config_file_turns_it_off_or_sets_it_and_a_flag_given_wins() {
     let dir = std::env::temp_dir().join(format!("democap-refine-cfg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let cfg = dir.join("democap.toml");
@@ -118,5 +118,17 @@ fn the_config_file_turns_it_off_and_a_flag_given_wins() {
     // A value that is not a boolean is refused, naming the key.
     let e = with("[model]\nrefine = \"sometimes\"\n", false).unwrap_err();
     assert!(e.to_string().contains("refine"), "{e}");
+    // The `[refine]` section sets the stage's parameters; unknown keys and values that
+    // cannot work are refused by name.
+    let s = with("[refine]\nlabel_gate_mm = 150.0\n", false).unwrap();
+    assert_eq!(s.refine.label_gate_mm, 150.0);
+    assert_eq!(
+        s.refine.ray_gate_mm,
+        democap_core::refine::RefineConfig::default().ray_gate_mm
+    );
+    let e = with("[refine]\nlabel_gate = 150.0\n", false).unwrap_err();
+    assert!(e.to_string().contains("label_gate"), "{e}");
+    let e = with("[refine]\nfield_scale_mm = -1.0\n", false).unwrap_err();
+    assert!(e.to_string().contains("field_scale_mm"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -23,6 +23,10 @@
 //! view_threads = 1                        # 2: the back view on a thread of its own
 //! refine = true                           # false: send the model's output unrefined
 //!
+//! [refine]                                # the refinement's settings, every key optional
+//! ray_gate_mm = 5.0                       # (democap_core::refine::RefineConfig; the
+//! label_gate_mm = 120.0                   #  defaults were chosen on val)
+//!
 //! [output]
 //! udp = "127.0.0.1:9750"
 //! http = "127.0.0.1:9780"
@@ -59,6 +63,7 @@ struct FileConfig {
     model: Option<ModelSection>,
     output: Option<OutputSection>,
     scheduling: Option<Scheduling>,
+    refine: Option<democap_core::refine::RefineConfig>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -143,6 +148,8 @@ pub struct Settings {
     /// The per-interval status line on stdout; `None`: on unless stdout/stderr go to the
     /// journal (`JOURNAL_STREAM` set), where one line per state change is said instead.
     pub status_lines: Option<bool>,
+    /// The refinement's settings (`[refine]`); used unless `args.no_refine`.
+    pub refine: democap_core::refine::RefineConfig,
 }
 
 /// Default of `[model] pool_mib`: the shipped model's calls carve about 4.2 MiB of it.
@@ -191,6 +198,7 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
     let mut sha = cli.model_sha256.clone();
     let mut model_pool_mib = DEFAULT_MODEL_POOL_MIB;
     let mut status_lines = None;
+    let mut refine = democap_core::refine::RefineConfig::default();
     if let Some(path) = &cli.config {
         let text = std::fs::read_to_string(path)
             .map_err(|e| AppError::Input(format!("{}: {e}", path.display())))?;
@@ -280,6 +288,11 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
                 args.no_refine = !r;
             }
         }
+        if let Some(r) = file.refine {
+            r.validate()
+                .map_err(|e| AppError::Config(format!("{}: {e}", path.display())))?;
+            refine = r;
+        }
         if let Some(s) = file.scheduling {
             if !(1..=99).contains(&s.priority) {
                 return Err(AppError::Config(format!(
@@ -310,5 +323,6 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
         scheduling,
         model_pool_mib,
         status_lines,
+        refine,
     })
 }

@@ -22,6 +22,7 @@ use democap_core::pipeline::{
     CameraInput, CameraOutcome, CloudPipeline, FrameSetStats, PipelineConfig,
 };
 use democap_core::ports::{CameraSource, Clock, ErrorKind, Trigger};
+use democap_core::refine::Refiner;
 use democap_core::sync::{Assignment, FrameGrouper};
 use democap_core::wire::{
     CameraHealth, FLAG_INCOMPLETE, FLAG_SIMULATED, FLAG_SIMULATED_TRUTH, JointSample, MarkerSample,
@@ -487,6 +488,7 @@ fn prepare_reload(
     if new.model != running.model
         || a.view_threads != r.view_threads
         || a.no_refine != r.no_refine
+        || new.refine != running.refine
         || new.model_pool_mib != running.model_pool_mib
     {
         restart.push("model");
@@ -939,9 +941,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     };
     let mut solver = load_model(&settings.model, args.view_threads, cfg.frame_rate_hz)?;
     if let Some(s) = solver.as_mut() {
-        if args.no_refine {
-            s.refiner = None;
-        }
+        s.refiner = (!args.no_refine).then(|| Box::new(Refiner::new(settings.refine)));
         s.fail_every = faults.iter().find_map(|f| match f {
             Fault::ModelFail { every } => Some(*every),
             _ => None,

@@ -55,7 +55,10 @@ pub const MAX_PAIR_CANDIDATES: usize = 4096;
 /// Triangulated points kept per frame set.
 pub const MAX_TRIANGULATED: usize = 128;
 
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// The refinement's settings (`[refine]` in `democap run`'s config file, every key optional:
+/// the defaults are the ones chosen on val).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {
     /// Two rays closer than this at their closest approach may be one marker, mm.
     pub ray_gate_mm: f32,

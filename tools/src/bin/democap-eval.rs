@@ -58,6 +58,10 @@ enum Command {
         /// Predictions of every Nth sample only (as `score --every`).
         #[arg(long, default_value_t = 1)]
         every: usize,
+        /// The refinement's settings (TOML, the keys of `democap run`'s `[refine]` section at
+        /// the top level); default the box's defaults.
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Count the refinement's tables (visibility prior, body distances) on a split (the
     /// training split) and write them as the Rust source of `firmware/core/src/refine/tables.rs`.
@@ -137,8 +141,18 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
             out,
             rig,
             every,
+            config,
         } => {
             use democap_tools::refine::{camera_centres, dropped_cameras, refine_predictions};
+            let settings = match &config {
+                Some(p) => {
+                    let text = std::fs::read_to_string(p)
+                        .map_err(|e| (66, format!("{}: {e}", p.display())))?;
+                    toml::from_str::<democap_core::refine::RefineConfig>(&text)
+                        .map_err(|e| (65, format!("{}: {}", p.display(), e.to_string().trim())))?
+                }
+                None => democap_core::refine::RefineConfig::default(),
+            };
             let rig = load_rig(&rig)?;
             let centres = camera_centres(&rig).map_err(|e| (65, e))?;
             let truth = DatasetTruth::load(&dataset)
@@ -147,14 +161,9 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
                 .map_err(|e| (64, e))?;
             let pred = Predictions::load(&predictions).map_err(|e| (66, e))?;
             let dropped = dropped_cameras(&predictions, truth.len()).map_err(|e| (65, e))?;
-            let (refined, totals) = refine_predictions(
-                &truth,
-                &pred,
-                dropped.as_deref(),
-                &centres,
-                democap_core::refine::RefineConfig::default(),
-            )
-            .map_err(|e| (65, e))?;
+            let (refined, totals) =
+                refine_predictions(&truth, &pred, dropped.as_deref(), &centres, settings)
+                    .map_err(|e| (65, e))?;
             refined.save(&out).map_err(|e| (73, e))?;
             let n = totals.samples.max(1) as f64;
             eprintln!(
