@@ -166,6 +166,23 @@ pub struct RefineTables {
     pub joint_marker_mm: Vec<[f64; MARKER_COUNT]>,
 }
 
+/// Adds each known distance from `from[a]` to `to[b]` to `sums[a][b]` (sum, count).
+fn add_distances(
+    sums: &mut [[(f64, u64); MARKER_COUNT]],
+    from: &[Vec3],
+    to: &[Vec3; MARKER_COUNT],
+) {
+    for (row, a) in sums.iter_mut().zip(from) {
+        for (cell, b) in row.iter_mut().zip(to) {
+            let d = a.distance(*b);
+            if d.is_finite() {
+                cell.0 += f64::from(d);
+                cell.1 += 1;
+            }
+        }
+    }
+}
+
 /// Counts [`RefineTables`] on the split in `dir` (the training split).
 pub fn refine_tables(
     dir: &Path,
@@ -204,24 +221,8 @@ pub fn refine_tables(
                 }
             }
         }
-        for (a, row) in mm.iter_mut().enumerate() {
-            for (b, cell) in row.iter_mut().enumerate() {
-                let d = m[a].distance(m[b]);
-                if d.is_finite() {
-                    cell.0 += f64::from(d);
-                    cell.1 += 1;
-                }
-            }
-        }
-        for (a, row) in jm.iter_mut().enumerate() {
-            for (b, cell) in row.iter_mut().enumerate() {
-                let d = j[a].distance(m[b]);
-                if d.is_finite() {
-                    cell.0 += f64::from(d);
-                    cell.1 += 1;
-                }
-            }
-        }
+        add_distances(&mut mm, m, m);
+        add_distances(&mut jm, j, m);
     }
     let mean = |rows: Vec<[(f64, u64); MARKER_COUNT]>,
                 what: &str|
