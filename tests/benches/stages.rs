@@ -17,7 +17,7 @@ use democap_core::heapless::Vec as HVec;
 use democap_core::normalize::{Normalization, NormalizationConfig};
 use democap_core::pipeline::{CameraInput, CloudPipeline, PipelineConfig};
 use democap_core::ports::Trigger;
-use democap_core::refine::{MAX_CAMERAS, RefineConfig, Refiner};
+use democap_core::refine::{RefineConfig, Refiner, camera_centres};
 use democap_core::render::{RenderScratch, VIEW_COUNT, ViewMaps, render_views};
 use democap_core::wire::{JointSample, MAX_DATAGRAM_BYTES, MarkerSample, PoseFrame, encode};
 use democap_sim::{NoiseConfig, ProceduralWalk, RigConfig, SimRig};
@@ -122,12 +122,7 @@ fn main() {
     // The refinement with the cameras' rays, on stand-in predictions (the cloud's own
     // points 20 mm off as the 53 markers, its centroid as every joint): its cost is in the
     // cloud's pairs of rays and the labelling, not in where the predictions came from.
-    let mut centres = [None; MAX_CAMERAS];
-    for m in &models {
-        if let Some(c) = centres.get_mut(m.id() as usize) {
-            *c = Some(m.position_world_mm());
-        }
-    }
+    let centres = camera_centres(&models);
     let pts = cloud.points();
     let stand_in: [Vec3; MARKER_COUNT] = std::array::from_fn(|i| {
         pts.get(i % pts.len().max(1))

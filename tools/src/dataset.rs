@@ -84,6 +84,20 @@ pub fn bandai_labels(file_name: &str) -> Result<(String, String, String), String
     }
 }
 
+/// The rig of a `--rig FILE` flag, or the built-in one (democap-dataset's default), with the
+/// exit code a tool gives for each failure (66: unreadable, 78: not a valid rig, 70: the
+/// built-in rig itself).
+pub fn load_rig(path: Option<&Path>) -> Result<RigConfig, (u8, String)> {
+    match path {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).map_err(|e| (66, format!("{}: {e}", p.display())))?;
+            RigConfig::from_toml(&text).map_err(|e| (78, format!("{}: {e}", p.display())))
+        }
+        None => RigConfig::default_rig().map_err(|e| (70, e.to_string())),
+    }
+}
+
 /// What to generate.
 #[derive(Clone, Debug)]
 pub struct DatasetOptions {

@@ -18,20 +18,13 @@ use crate::npy;
 /// uint8 [n], per sample the bit mask of the cameras whose observations were removed.
 pub const DROPPED_CAMERAS: &str = "dropped_cameras.npy";
 
-/// The camera centres of a rig, indexed by camera id.
+/// The camera centres of a rig, indexed by camera id (the rig's own checks refuse ids of 8
+/// and above and ids used twice).
 pub fn camera_centres(rig: &RigConfig) -> Result<[Option<Vec3>; MAX_CAMERAS], String> {
-    let mut centres = [None; MAX_CAMERAS];
-    for c in &rig.cameras {
-        let slot = centres.get_mut(c.id as usize).ok_or(format!(
-            "camera '{}': id {} is not below {MAX_CAMERAS}",
-            c.name, c.id
-        ))?;
-        if slot.is_some() {
-            return Err(format!("camera id {} appears twice in the rig", c.id));
-        }
-        *slot = Some(Vec3::from_array(c.position_mm));
-    }
-    Ok(centres)
+    let models = (0..rig.cameras.len())
+        .map(|i| rig.camera_model(i).map_err(|e| e.to_string()))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(democap_core::refine::camera_centres(&models))
 }
 
 /// Reads the predictions folder's dropped-camera masks, if it has them, and checks them

@@ -17,7 +17,7 @@ use democap_core::body::{JOINT_COUNT, KEYPOINT_COUNT, MARKER_COUNT};
 use democap_core::fuse::{CloudPoint, MAX_CLOUD_POINTS};
 use democap_core::normalize::Normalization;
 use democap_core::pipeline::{CloudPipeline, FrameSetStats};
-use democap_core::refine::{MAX_CAMERAS, RefineConfig, RefineStats, Refiner};
+use democap_core::refine::{MAX_CAMERAS, RefineStats, Refiner};
 use democap_core::render::{VIEW_COUNT, VIEW_PIXELS};
 use democap_core::wire::{JointSample, MarkerSample, PoseFrame};
 use democap_model::{ModelError, PoseModel, ViewPair};
@@ -199,7 +199,8 @@ pub struct Solver {
     /// A simulated fault: every this-many-th call fails (`--sim-fault model:fail-every=K`).
     pub fail_every: Option<u64>,
     /// The refinement of the model's markers and joints with the cameras' rays
-    /// (`democap_core::refine`); `None` sends the model's output as it is.
+    /// (`democap_core::refine`), set by `run` from the settings; `None` sends the model's
+    /// output as it is.
     pub refiner: Option<Box<Refiner>>,
     /// What the last refinement did.
     pub last_refine: RefineStats,
@@ -218,7 +219,7 @@ impl Solver {
             model,
             pair: None,
             fail_every: None,
-            refiner: Some(Box::new(Refiner::new(RefineConfig::default()))),
+            refiner: None,
             last_refine: RefineStats::default(),
             last_refined: None,
             calls: 0,

@@ -92,15 +92,8 @@ impl CloudPipeline {
     pub fn process(&mut self, inputs: &[CameraInput<'_>]) -> FrameSetStats {
         let mut stats = FrameSetStats::default();
         self.observations.clear();
-        self.camera_centres_world_mm = [None; crate::refine::MAX_CAMERAS];
-        for input in inputs.iter().take(8) {
-            if let Some(c) = self
-                .camera_centres_world_mm
-                .get_mut(input.camera.id() as usize)
-            {
-                *c = Some(input.camera.position_world_mm());
-            }
-        }
+        self.camera_centres_world_mm =
+            crate::refine::camera_centres(inputs.iter().take(8).map(|i| i.camera));
         for (slot, input) in inputs.iter().enumerate().take(8) {
             stats.cameras[slot] = match detect_markers(
                 &input.ir,

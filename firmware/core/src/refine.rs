@@ -265,6 +265,53 @@ fn single_camera(mask: u8) -> Option<usize> {
     (mask.count_ones() == 1).then(|| mask.trailing_zeros() as usize)
 }
 
+/// Per camera id, the centre (world mm) of each of `cameras` (ids of 8 and above are left
+/// out): where its points' rays start.
+pub fn camera_centres<'a>(
+    cameras: impl IntoIterator<Item = &'a crate::frame::CameraModel>,
+) -> [Option<Vec3>; MAX_CAMERAS] {
+    let mut centres = [None; MAX_CAMERAS];
+    for camera in cameras {
+        if let Some(c) = centres.get_mut(camera.id() as usize) {
+            *c = Some(camera.position_world_mm());
+        }
+    }
+    centres
+}
+
+/// The ray of a single-camera cloud point: (camera id, the camera's centre, the unit
+/// direction, the measured distance along it, mm); `None` for a point several cameras
+/// merged, of a camera without a centre, or at the centre itself.
+fn ray_of(
+    point: &CloudPoint,
+    camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+) -> Option<(usize, Vec3, Vec3, f32)> {
+    let c = single_camera(point.camera_mask)?;
+    let o = (*camera_centres_world_mm.get(c)?)?;
+    let v = point.position_world_mm - o;
+    let len = v.length();
+    (len > 1.0).then(|| (c, o, v / len, len))
+}
+
+/// Greedy assignment: sorts `pairings` cheapest first and keeps only those whose marker and
+/// point are both still free (marking them taken), in that order.
+fn cheapest_first<const N: usize>(
+    pairings: &mut HVec<Pairing, N>,
+    marker_taken: &mut [bool; MARKER_COUNT],
+    point_taken: &mut [bool],
+) {
+    pairings.sort_unstable_by(|x, y| x.cost_mm.total_cmp(&y.cost_mm));
+    pairings.retain(|p| {
+        let (i, k) = (p.marker as usize, p.point as usize);
+        if marker_taken[i] || point_taken[k] {
+            return false;
+        }
+        marker_taken[i] = true;
+        point_taken[k] = true;
+        true
+    });
+}
+
 impl Refiner {
     pub fn new(config: RefineConfig) -> Self {
         Self {
@@ -346,13 +393,7 @@ impl Refiner {
         self.triangulated.clear();
         let n = cloud.len().min(self.used.len());
         stats.overflowed += (cloud.len() - n) as u32;
-        let ray = |p: &CloudPoint| -> Option<(usize, Vec3, Vec3, f32)> {
-            let c = single_camera(p.camera_mask)?;
-            let o = (*camera_centres_world_mm.get(c)?)?;
-            let v = p.position_world_mm - o;
-            let len = v.length();
-            (len > 1.0).then(|| (c, o, v / len, len))
-        };
+        let ray = |p: &CloudPoint| ray_of(p, camera_centres_world_mm);
         let gate = self.config.depth_gate_sigmas;
         for a in 0..n {
             let Some((ca, oa, ua, la)) = ray(&cloud[a]) else {
@@ -516,21 +557,17 @@ impl Refiner {
                 }
             }
         }
-        self.pairings
-            .sort_unstable_by(|x, y| x.cost_mm.total_cmp(&y.cost_mm));
-        let mut point_taken = [false; MAX_TRIANGULATED];
-        let mut kept = 0;
+        let mut marker_taken = self.label.map(|l| l.is_some());
+        cheapest_first(
+            &mut self.pairings,
+            &mut marker_taken,
+            &mut [false; MAX_TRIANGULATED],
+        );
         for p in &self.pairings {
-            let (i, k) = (p.marker as usize, p.point as usize);
-            if self.label[i].is_some() || point_taken[k] {
-                continue;
-            }
-            self.label[i] = Some(p.point);
-            self.fixed[i] = true;
-            point_taken[k] = true;
-            kept += 1;
+            self.label[p.marker as usize] = Some(p.point);
+            self.fixed[p.marker as usize] = true;
         }
-        kept
+        self.pairings.len() as u16
     }
 
     /// Step 5, second half: tracked markers that no two cameras measured now, placed on the
@@ -553,13 +590,7 @@ impl Refiner {
                 if self.used[k] {
                     continue;
                 }
-                let Some(c) = single_camera(p.camera_mask) else {
-                    continue;
-                };
-                let Some(o) = camera_centres_world_mm.get(c).copied().flatten() else {
-                    continue;
-                };
-                let Some(u) = (p.position_world_mm - o).try_normalize() else {
+                let Some((_, o, u, _)) = ray_of(p, camera_centres_world_mm) else {
                     continue;
                 };
                 let rel = e - o;
@@ -580,48 +611,36 @@ impl Refiner {
                 }
             }
         }
-        self.pairings
-            .sort_unstable_by(|x, y| x.cost_mm.total_cmp(&y.cost_mm));
-        let mut point_taken = [false; crate::fuse::MAX_CLOUD_POINTS];
-        let mut placed = 0;
+        cheapest_first(
+            &mut self.pairings,
+            &mut [false; MARKER_COUNT],
+            &mut [false; crate::fuse::MAX_CLOUD_POINTS],
+        );
         let prior_w = 1.0 / (self.config.track_sigma_mm * self.config.track_sigma_mm);
         for p in &self.pairings {
-            let (i, k) = (p.marker as usize, p.point as usize);
-            if self.ray_mask[i] != 0 || point_taken[k] {
-                continue;
-            }
-            let Some(e) = self.expected(i) else { continue };
-            let point = cloud[k];
-            let Some(o) = single_camera(point.camera_mask)
-                .and_then(|c| camera_centres_world_mm.get(c).copied().flatten())
+            let (i, point) = (p.marker as usize, cloud[p.point as usize]);
+            // Both were there when the pairing was made.
+            let (Some(e), Some((_, o, u, measured))) =
+                (self.expected(i), ray_of(&point, camera_centres_world_mm))
             else {
                 continue;
             };
-            let v = point.position_world_mm - o;
-            let measured = v.length();
-            let u = v / measured;
             let sigma = self.depth_sigma_mm(measured);
             let depth_w = 1.0 / (sigma * sigma);
             let along = ((e - o).dot(u) * prior_w + measured * depth_w) / (prior_w + depth_w);
             markers[i] = o + u * along;
             self.ray_mask[i] = point.camera_mask;
-            point_taken[k] = true;
-            placed += 1;
         }
-        placed
+        self.ray_mask.iter().filter(|m| **m != 0).count() as u16
     }
 
     /// Pairs the current markers with the triangulated points, closest first.
     fn label_round(&mut self, current: &[Vec3; MARKER_COUNT]) -> u16 {
         self.pairings.clear();
         let mut point_taken = [false; MAX_TRIANGULATED];
-        let mut labelled = 0;
         for i in 0..MARKER_COUNT {
             match self.label[i] {
-                Some(k) if self.fixed[i] => {
-                    point_taken[k as usize] = true;
-                    labelled += 1;
-                }
+                Some(k) if self.fixed[i] => point_taken[k as usize] = true,
                 _ => self.label[i] = None,
             }
         }
@@ -642,18 +661,12 @@ impl Refiner {
                 }
             }
         }
-        self.pairings
-            .sort_unstable_by(|x, y| x.cost_mm.total_cmp(&y.cost_mm));
+        let mut marker_taken = self.fixed;
+        cheapest_first(&mut self.pairings, &mut marker_taken, &mut point_taken);
         for p in &self.pairings {
-            let (i, k) = (p.marker as usize, p.point as usize);
-            if self.label[i].is_some() || point_taken[k] {
-                continue;
-            }
-            self.label[i] = Some(p.point);
-            point_taken[k] = true;
-            labelled += 1;
+            self.label[p.marker as usize] = Some(p.point);
         }
-        labelled
+        self.label.iter().filter(|l| l.is_some()).count() as u16
     }
 
     /// The visibility prior's part of pairing marker `i` with a point the cameras of `mask`

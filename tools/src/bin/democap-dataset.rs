@@ -4,8 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use democap_sim::RigConfig;
-use democap_tools::dataset::{DatasetOptions, Split, default_out_dir, generate};
+use democap_tools::dataset::{DatasetOptions, Split, default_out_dir, generate, load_rig};
 
 /// Real motion through the capture simulator into DeMoCap-style samples.
 #[derive(Parser, Debug)]
@@ -35,14 +34,7 @@ struct Args {
 
 fn run(args: &Args) -> Result<(), (u8, String)> {
     let split = Split::parse(&args.split).map_err(|e| (64, e))?;
-    let rig = match &args.rig {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).map_err(|e| (66, format!("{}: {e}", p.display())))?;
-            RigConfig::from_toml(&text).map_err(|e| (78, format!("{}: {e}", p.display())))?
-        }
-        None => RigConfig::default_rig().map_err(|e| (70, e.to_string()))?,
-    };
+    let rig = load_rig(args.rig.as_deref())?;
     let summary = generate(&DatasetOptions {
         data_dir: args.data.clone(),
         out_dir: args.out.clone(),

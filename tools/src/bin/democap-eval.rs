@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use democap_tools::baselines::{MeanPose, nearest_raw_point};
+use democap_tools::dataset::load_rig;
 use democap_tools::eval::{
     DatasetTruth, Predictions, Report, compare_markdown, evaluate, report_markdown,
 };
@@ -93,19 +94,6 @@ enum Command {
     },
 }
 
-/// The rig of `--rig`, or the built-in one.
-fn load_rig(path: &Option<PathBuf>) -> Result<democap_sim::RigConfig, (u8, String)> {
-    match path {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).map_err(|e| (66, format!("{}: {e}", p.display())))?;
-            democap_sim::RigConfig::from_toml(&text)
-                .map_err(|e| (65, format!("{}: {e}", p.display())))
-        }
-        None => democap_sim::RigConfig::default_rig().map_err(|e| (70, e.to_string())),
-    }
-}
-
 fn write(path: &Option<PathBuf>, text: &str) -> Result<(), (u8, String)> {
     if let Some(p) = path {
         std::fs::write(p, text).map_err(|e| (73, format!("{}: {e}", p.display())))?;
@@ -153,7 +141,7 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
                 }
                 None => democap_core::refine::RefineConfig::default(),
             };
-            let rig = load_rig(&rig)?;
+            let rig = load_rig(rig.as_deref())?;
             let centres = camera_centres(&rig).map_err(|e| (65, e))?;
             let truth = DatasetTruth::load(&dataset)
                 .map_err(|e| (66, e))?
@@ -183,7 +171,7 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
         }
         Command::RefineTables { dataset, out, rig } => {
             use democap_tools::refine::{camera_centres, refine_tables, tables_source};
-            let rig_config = load_rig(&rig)?;
+            let rig_config = load_rig(rig.as_deref())?;
             let centres = camera_centres(&rig_config).map_err(|e| (65, e))?;
             let tables = refine_tables(&dataset, &centres).map_err(|e| (65, e))?;
             let how = format!(
