@@ -137,6 +137,18 @@ fn main() {
         let s = refiner.refine(pts, &centres, &mut m, &mut j, false);
         refined = (s.triangulated, s.labelled);
     }));
+    // The same without the segments' shape matches and fits (`segment_min_markers` and
+    // `segment_match_min` 0: session 42's stage), for the ratio.
+    let mut plain = Box::new(Refiner::new(RefineConfig {
+        segment_min_markers: 0,
+        segment_match_min: 0,
+        ..RefineConfig::default()
+    }));
+    timings.push(time("refine: the same without segment fits", 2000, || {
+        let mut m = stand_in;
+        let mut j = [centroid; JOINT_COUNT];
+        plain.refine(pts, &centres, &mut m, &mut j, false)
+    }));
     // The same cloud again and again, each call following the last: the tracks hold every
     // measured marker (the tracking pass and the rays of the unused points on top).
     timings.push(time(

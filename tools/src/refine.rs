@@ -69,6 +69,9 @@ pub struct RefineTotals {
     pub labelled: u64,
     pub tracked: u64,
     pub ray_tracked: u64,
+    pub segments: u64,
+    pub segments_matched: u64,
+    pub segment_dropped: u64,
     pub overflowed: u64,
 }
 
@@ -128,6 +131,9 @@ pub fn refine_predictions(
         let s = refiner.refine(&cloud, centres, &mut m, &mut j, follows);
         totals.tracked += u64::from(s.tracked);
         totals.ray_tracked += u64::from(s.ray_tracked);
+        totals.segments += u64::from(s.segments);
+        totals.segments_matched += u64::from(s.segments_matched);
+        totals.segment_dropped += u64::from(s.segment_dropped);
         totals.triangulated += u64::from(s.triangulated);
         totals.labelled += u64::from(s.labelled);
         totals.overflowed += u64::from(s.overflowed);
@@ -157,6 +163,119 @@ pub struct RefineTables {
     pub marker_marker_mm: Vec<[f64; MARKER_COUNT]>,
     /// Mean distance from a joint to a marker, mm.
     pub joint_marker_mm: Vec<[f64; MARKER_COUNT]>,
+    /// Per marker: the segment (joint id of its bone in the simulator's placement) it is
+    /// fixed on.
+    pub marker_segment: Vec<u8>,
+    /// Per marker: its place in its segment's template (Procrustes mean of the segment's
+    /// markers over the samples), mm.
+    pub marker_template_mm: Vec<[f64; 3]>,
+    /// The joints that keep their place in a segment's template within `SEGMENT_SPREAD_MM`
+    /// RMS: (segment, joint, place, RMS spread mm).
+    pub segment_joints: Vec<(u8, u8, [f64; 3], f64)>,
+}
+
+/// Joints that stray farther than this from their place in a segment's template are not
+/// listed as fixed on it, mm RMS.
+pub const SEGMENT_SPREAD_MM: f64 = 30.0;
+
+/// Every `SEGMENT_EVERY`th sample makes the segment templates.
+const SEGMENT_EVERY: usize = 4;
+
+/// Generalized Procrustes per segment: the templates of [`RefineTables`].
+#[allow(clippy::type_complexity)]
+fn segment_templates(
+    truth: &DatasetTruth,
+) -> Result<(Vec<u8>, Vec<[f64; 3]>, Vec<(u8, u8, [f64; 3], f64)>), String> {
+    use democap_core::refine::fit_similarity;
+    let marker_segment: Vec<u8> = democap_sim::placement::PLACEMENT
+        .iter()
+        .map(|p| p.parent as u8)
+        .collect();
+    let mut template = vec![[0.0f64; 3]; MARKER_COUNT];
+    let mut joints = Vec::new();
+    let samples: Vec<usize> = (0..truth.len())
+        .step_by(SEGMENT_EVERY)
+        .filter(|&s| {
+            truth.markers[s].iter().all(|m| m.is_finite())
+                && truth.joints[s].iter().all(|j| j.is_finite())
+        })
+        .collect();
+    let Some(&first) = samples.first() else {
+        return Err("no sample with every marker and joint known".into());
+    };
+    for segment in 0..JOINT_COUNT as u8 {
+        let members: Vec<usize> = (0..MARKER_COUNT)
+            .filter(|&i| marker_segment[i] == segment)
+            .collect();
+        if members.len() < 3 {
+            continue;
+        }
+        // Start from the first sample, centred; align every sample to the mean, average,
+        // recentre, and keep the mean's size at the samples' mean size.
+        let centre = |pts: &[Vec3]| pts.iter().copied().sum::<Vec3>() / pts.len() as f32;
+        let of = |s: usize| {
+            members
+                .iter()
+                .map(|&i| truth.markers[s][i])
+                .collect::<Vec<_>>()
+        };
+        let size = |pts: &[Vec3]| {
+            let c = centre(pts);
+            (pts.iter().map(|p| p.distance_squared(c)).sum::<f32>() / pts.len() as f32).sqrt()
+        };
+        let mean_size = samples.iter().map(|&s| size(&of(s))).sum::<f32>() / samples.len() as f32;
+        let mut mean: Vec<Vec3> = {
+            let p = of(first);
+            let c = centre(&p);
+            p.iter().map(|q| *q - c).collect()
+        };
+        for _round in 0..5 {
+            let mut sum = vec![Vec3::ZERO; members.len()];
+            for &s in &samples {
+                let p = of(s);
+                let fit = fit_similarity(p.iter().copied().zip(mean.iter().copied()), true)
+                    .ok_or_else(|| format!("segment {segment}: no fit in sample {s}"))?;
+                for (acc, q) in sum.iter_mut().zip(&p) {
+                    *acc += fit.apply(*q);
+                }
+            }
+            let avg: Vec<Vec3> = sum.iter().map(|v| *v / samples.len() as f32).collect();
+            let c = centre(&avg);
+            let k = mean_size / size(&avg).max(1e-6);
+            mean = avg.iter().map(|v| (*v - c) * k).collect();
+        }
+        // Each sample mapped onto the final mean: the joints' places are their mean there,
+        // and their spread the RMS about it.
+        let fits = samples
+            .iter()
+            .map(|&s| {
+                let p = of(s);
+                fit_similarity(p.iter().copied().zip(mean.iter().copied()), true)
+                    .ok_or_else(|| format!("segment {segment}: no fit in sample {s}"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        for (slot, &i) in members.iter().enumerate() {
+            template[i] = mean[slot].to_array().map(f64::from);
+        }
+        for j in 0..JOINT_COUNT {
+            let placed: Vec<Vec3> = samples
+                .iter()
+                .zip(&fits)
+                .map(|(&s, fit)| fit.apply(truth.joints[s][j]))
+                .collect();
+            let c = centre(&placed);
+            let spread = (placed
+                .iter()
+                .map(|p| f64::from(p.distance_squared(c)))
+                .sum::<f64>()
+                / placed.len() as f64)
+                .sqrt();
+            if spread < SEGMENT_SPREAD_MM {
+                joints.push((segment, j as u8, c.to_array().map(f64::from), spread));
+            }
+        }
+    }
+    Ok((marker_segment, template, joints))
 }
 
 /// Adds each known distance from `from[a]` to `to[b]` to `sums[a][b]` (sum, count).
@@ -196,6 +315,8 @@ pub fn refine_tables(
     if n == 0 {
         return Err(format!("{}: the split has no samples", dir.display()));
     }
+    let (marker_segment, marker_template_mm, segment_joints) =
+        segment_templates(&truth).map_err(|e| format!("{}: {e}", dir.display()))?;
     let mut seen_count = vec![[0u64; YAW_BINS]; MARKER_COUNT];
     let mut total = [0u64; YAW_BINS];
     let mut mm = vec![[(0.0f64, 0u64); MARKER_COUNT]; MARKER_COUNT];
@@ -245,6 +366,9 @@ pub fn refine_tables(
             .collect(),
         marker_marker_mm: mean(mm, "marker")?,
         joint_marker_mm: mean(jm, "joint")?,
+        marker_segment,
+        marker_template_mm,
+        segment_joints,
     })
 }
 
@@ -263,7 +387,9 @@ pub fn tables_source(t: &RefineTables, how: &str) -> String {
         "//! (`democap_tools::refine::refine_tables`, {} samples), in the body's marker and joint order.\n\n",
         t.samples
     ));
-    s.push_str("use crate::body::{JOINT_COUNT, MARKER_COUNT};\n\n");
+    s.push_str(
+        "use super::segment::SegmentJoint;\nuse crate::body::{JOINT_COUNT, MARKER_COUNT};\n\n",
+    );
     s.push_str(
         "/// Directions from the body, 30 degrees each.\npub const YAW_BINS: usize = 12;\n\n",
     );
@@ -280,6 +406,25 @@ pub fn tables_source(t: &RefineTables, how: &str) -> String {
         "#[rustfmt::skip]\npub const JOINT_MARKER_MM: [[f32; MARKER_COUNT]; JOINT_COUNT] = [\n",
     );
     rows(&mut s, &t.joint_marker_mm, 1);
+    s.push_str(
+        "];\n\n/// `MARKER_SEGMENT[m]`: the segment (joint id of its bone) marker m is fixed on.\n",
+    );
+    let segs: Vec<String> = t.marker_segment.iter().map(|v| v.to_string()).collect();
+    s.push_str(&format!(
+        "#[rustfmt::skip]\npub const MARKER_SEGMENT: [u8; MARKER_COUNT] = [{}];\n\n",
+        segs.join(", ")
+    ));
+    s.push_str("/// `MARKER_TEMPLATE_MM[m]`: marker m's place in its segment's template, mm (segments\n/// of fewer than three markers have none: zero).\n");
+    s.push_str("#[rustfmt::skip]\npub const MARKER_TEMPLATE_MM: [[f32; 3]; MARKER_COUNT] = [\n");
+    rows(&mut s, &t.marker_template_mm, 2);
+    s.push_str("];\n\n/// The joints fixed on a segment, with their places in its template.\n");
+    s.push_str("#[rustfmt::skip]\npub const SEGMENT_JOINTS: &[SegmentJoint] = &[\n");
+    for (g, j, p, spread) in &t.segment_joints {
+        s.push_str(&format!(
+            "    SegmentJoint {{ segment: {g}, joint: {j}, template_mm: [{:.2}, {:.2}, {:.2}], spread_mm: {spread:.2} }},\n",
+            p[0], p[1], p[2]
+        ));
+    }
     s.push_str("];\n");
     s
 }

@@ -93,6 +93,25 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
         per_sample > 10.0,
         "{per_sample} labelled markers per sample"
     );
+    // The segment fits: without them the joints come back less far.
+    let no_segments = RefineConfig {
+        segment_min_markers: 0,
+        segment_match_min: 0,
+        ..RefineConfig::default()
+    };
+    let (plain, _) = refine_predictions(&truth, &pred, None, &centres, no_segments).unwrap();
+    let jp = evaluate("plain", &truth, &plain)
+        .unwrap()
+        .joints
+        .unwrap()
+        .mean_mm;
+    eprintln!(
+        "markers {mb:.1} -> {ma:.1} mm, joints {jb:.1} -> {ja:.1} mm ({jp:.1} without segments)"
+    );
+    assert!(
+        ja < 0.8 * jp,
+        "joints {ja:.1} mm, {jp:.1} without segment fits"
+    );
     assert!(ma < 0.7 * mb, "markers {mb:.1} -> {ma:.1} mm");
     assert!(ja < 0.85 * jb, "joints {jb:.1} -> {ja:.1} mm");
     // The labelled markers sit where two cameras' rays meet: within a few mm of the truth
@@ -146,9 +165,41 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
     }
     let knee = tables.joint_marker_mm[democap_core::body::joint::LEFT_LEG][lkne];
     assert!(knee > 20.0 && knee < 150.0, "{knee} mm");
+    // The segment templates: the left wrist stays within 10 mm RMS of its place in the
+    // left forearm's template, and fitting that template to a sample's forearm markers puts
+    // the wrist there.
+    use democap_core::body::joint::{LEFT_FORE_ARM, LEFT_HAND};
+    let wrist = tables
+        .segment_joints
+        .iter()
+        .find(|(g, j, _, _)| *g as usize == LEFT_FORE_ARM && *j as usize == LEFT_HAND)
+        .unwrap();
+    assert!(wrist.3 < 10.0, "wrist spread {:.1} mm", wrist.3);
+    let members: Vec<usize> = (0..MARKER_COUNT)
+        .filter(|&i| tables.marker_segment[i] as usize == LEFT_FORE_ARM)
+        .collect();
+    assert!(members.len() >= 6, "{members:?}");
+    let template = |p: [f64; 3]| Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32);
+    let mut worst = 0.0f32;
+    for s in (0..truth.len()).step_by(25) {
+        let fit = democap_core::refine::fit_similarity(
+            members
+                .iter()
+                .map(|&i| (template(tables.marker_template_mm[i]), truth.markers[s][i])),
+            true,
+        )
+        .unwrap();
+        worst = worst.max(
+            fit.apply(template(wrist.2))
+                .distance(truth.joints[s][LEFT_HAND]),
+        );
+    }
+    assert!(worst < 25.0, "wrist placed {worst:.1} mm off at worst");
     let source = tables_source(&tables, "test");
     assert!(
-        source.contains("pub const VISIBILITY") && source.contains("pub const JOINT_MARKER_MM")
+        source.contains("pub const VISIBILITY")
+            && source.contains("pub const JOINT_MARKER_MM")
+            && source.contains("pub const SEGMENT_JOINTS")
     );
     let _ = std::fs::remove_dir_all(&out);
 }

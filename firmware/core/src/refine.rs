@@ -45,8 +45,13 @@ use crate::body::{JOINT_COUNT, MARKER_COUNT, joint};
 use crate::fuse::CloudPoint;
 use crate::math::{exp, sqrt};
 
+mod segment;
 mod tables;
-pub use tables::{JOINT_MARKER_MM, MARKER_MARKER_MM, VISIBILITY, YAW_BINS};
+pub use segment::{SegmentJoint, Similarity, fit_similarity};
+pub use tables::{
+    JOINT_MARKER_MM, MARKER_MARKER_MM, MARKER_SEGMENT, MARKER_TEMPLATE_MM, SEGMENT_JOINTS,
+    VISIBILITY, YAW_BINS,
+};
 
 /// Camera ids a cloud point's mask can name.
 pub const MAX_CAMERAS: usize = 8;
@@ -89,6 +94,26 @@ pub struct RefineConfig {
     pub ray_track_gate_mm: f32,
     /// How far a tracked marker's motion may be off, standard deviation, mm.
     pub track_sigma_mm: f32,
+    /// A segment with at least this many labelled markers is fitted with its template (0:
+    /// off); its other markers and its joints take their places in the fit.
+    pub segment_min_markers: u8,
+    /// A segment fit with a labelled marker farther than this from its template place drops
+    /// that marker's label and is made again without it (once), mm.
+    pub segment_residual_mm: f32,
+    /// Joints that stray more than this from their place in a segment's template (RMS on
+    /// the training split, [`SEGMENT_JOINTS`]) are not placed by its fit, mm.
+    pub segment_joint_spread_mm: f32,
+    /// The fit scales the template too (the subject's size).
+    pub segment_scale: bool,
+    /// Segments are matched to the triangulated points by shape before they are fitted: a
+    /// match of at least this many markers relabels them (0: off).
+    pub segment_match_min: u8,
+    /// Two distances agree within this plus `segment_match_share` of the distance, mm.
+    pub segment_match_tolerance_mm: f32,
+    pub segment_match_share: f32,
+    /// A match whose members lie farther than this from where the model put them (mean) is
+    /// none; points this near a member's place are its candidates, mm.
+    pub segment_match_gate_mm: f32,
 }
 
 impl Default for RefineConfig {
@@ -107,6 +132,14 @@ impl Default for RefineConfig {
             track_gate_mm: 30.0,
             ray_track_gate_mm: 15.0,
             track_sigma_mm: 10.0,
+            segment_min_markers: 3,
+            segment_residual_mm: 10.0,
+            segment_joint_spread_mm: 20.0,
+            segment_scale: true,
+            segment_match_min: 4,
+            segment_match_tolerance_mm: 8.0,
+            segment_match_share: 0.08,
+            segment_match_gate_mm: 150.0,
         }
     }
 }
@@ -136,6 +169,13 @@ impl RefineConfig {
             ("track_gate_mm", self.track_gate_mm),
             ("ray_track_gate_mm", self.ray_track_gate_mm),
             ("track_sigma_mm", self.track_sigma_mm),
+            ("segment_residual_mm", self.segment_residual_mm),
+            ("segment_joint_spread_mm", self.segment_joint_spread_mm),
+            (
+                "segment_match_tolerance_mm",
+                self.segment_match_tolerance_mm,
+            ),
+            ("segment_match_gate_mm", self.segment_match_gate_mm),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -169,6 +209,12 @@ pub struct RefineStats {
     pub tracked: u16,
     /// Markers placed on one camera's ray by tracking.
     pub ray_tracked: u16,
+    /// Segments fitted with their templates.
+    pub segments: u16,
+    /// Labels dropped by a segment fit.
+    pub segment_dropped: u16,
+    /// Segments matched by shape (their markers relabelled).
+    pub segments_matched: u16,
     /// Triangulation candidates or points left out for lack of room.
     pub overflowed: u32,
 }
@@ -510,11 +556,22 @@ impl Refiner {
             labelled = now;
             self.place(markers);
         }
+        if self.config.segment_match_min > 0 && !self.triangulated.is_empty() {
+            stats.segments_matched = self.match_segments(markers);
+            labelled = self.label.iter().filter(|l| l.is_some()).count() as u16;
+            if labelled > 0 {
+                self.place(markers);
+            }
+        }
         if labelled > 0 {
             for (j, distances) in joints.iter_mut().zip(JOINT_MARKER_MM.iter()) {
                 if j.is_finite() {
                     *j += self.field(distances);
                 }
+            }
+            if self.config.segment_min_markers > 0 {
+                self.fit_segments(markers, joints, &mut stats);
+                labelled = self.label.iter().filter(|l| l.is_some()).count() as u16;
             }
         }
         stats.labelled = labelled;
@@ -632,6 +689,168 @@ impl Refiner {
             self.ray_mask[i] = point.camera_mask;
         }
         self.ray_mask.iter().filter(|m| **m != 0).count() as u16
+    }
+
+    /// Each segment matched by shape to the triangulated points near its markers: a match of
+    /// at least `segment_match_min` markers labels them with their points (taking the
+    /// points from any other marker) and unlabels its other members.
+    fn match_segments(&mut self, current: &[Vec3; MARKER_COUNT]) -> u16 {
+        let c = self.config;
+        let gate2 = c.segment_match_gate_mm * c.segment_match_gate_mm;
+        let mut matched_segments = 0;
+        for segment in 0..JOINT_COUNT {
+            let mut members = [0usize; segment::MAX_MEMBERS];
+            let mut template = [Vec3::ZERO; segment::MAX_MEMBERS];
+            let mut predicted = [Vec3::ZERO; segment::MAX_MEMBERS];
+            let mut m = 0;
+            for i in 0..MARKER_COUNT {
+                if MARKER_SEGMENT[i] as usize == segment && m < segment::MAX_MEMBERS {
+                    members[m] = i;
+                    template[m] = Vec3::from(MARKER_TEMPLATE_MM[i]);
+                    predicted[m] = current[i];
+                    m += 1;
+                }
+            }
+            if m < 3 {
+                continue;
+            }
+            let mut which = [0u8; segment::MAX_CANDIDATES];
+            let mut points = [Vec3::ZERO; segment::MAX_CANDIDATES];
+            let mut n = 0;
+            for (k, t) in self.triangulated.iter().enumerate() {
+                let near = predicted[..m]
+                    .iter()
+                    .any(|p| p.distance_squared(t.position_world_mm) < gate2);
+                if near && n < segment::MAX_CANDIDATES {
+                    which[n] = k as u8;
+                    points[n] = t.position_world_mm;
+                    n += 1;
+                }
+            }
+            let Some(found) = segment::match_segment(
+                &template[..m],
+                &predicted[..m],
+                &points[..n],
+                c.segment_match_tolerance_mm,
+                c.segment_match_share,
+                c.segment_residual_mm,
+                c.segment_match_gate_mm,
+                (0.8, 1.25),
+            ) else {
+                continue;
+            };
+            if found.inliers < c.segment_match_min {
+                continue;
+            }
+            matched_segments += 1;
+            for (slot, &i) in members[..m].iter().enumerate() {
+                match found.points[slot] {
+                    Some(local) => {
+                        let k = which[local as usize];
+                        for (other, l) in self.label.iter_mut().enumerate() {
+                            if *l == Some(k) && other != i {
+                                *l = None;
+                                self.fixed[other] = false;
+                            }
+                        }
+                        self.label[i] = Some(k);
+                    }
+                    None => {
+                        self.label[i] = None;
+                        self.fixed[i] = false;
+                    }
+                }
+            }
+        }
+        matched_segments
+    }
+
+    /// Each segment with enough labelled markers: its template fitted to them (a marker far
+    /// off its place loses its label and the fit is made again without it, once); its
+    /// other markers and its fixed joints ([`SEGMENT_JOINTS`]) take their places in the fit
+    /// (a joint on several fitted segments: their mean, weighted by the inverse square of
+    /// their spreads).
+    fn fit_segments(
+        &mut self,
+        markers: &mut [Vec3; MARKER_COUNT],
+        joints: &mut [Vec3; JOINT_COUNT],
+        stats: &mut RefineStats,
+    ) {
+        let min = self.config.segment_min_markers as usize;
+        let mut fits = [None; JOINT_COUNT];
+        for (segment, fit_slot) in fits.iter_mut().enumerate() {
+            let mut excluded = None;
+            for _attempt in 0..2 {
+                let pairs = (0..MARKER_COUNT).filter_map(|i| {
+                    let t = self.label[i]?;
+                    (MARKER_SEGMENT[i] as usize == segment && excluded != Some(i)).then(|| {
+                        (
+                            Vec3::from(MARKER_TEMPLATE_MM[i]),
+                            self.triangulated[t as usize].position_world_mm,
+                        )
+                    })
+                });
+                if pairs.clone().count() < min.max(3) {
+                    break;
+                }
+                let Some(fit) = segment::fit_similarity(pairs, self.config.segment_scale) else {
+                    break;
+                };
+                let mut worst = (0.0f32, 0usize);
+                for i in 0..MARKER_COUNT {
+                    let Some(t) = self.label[i] else { continue };
+                    if MARKER_SEGMENT[i] as usize != segment || excluded == Some(i) {
+                        continue;
+                    }
+                    let r = fit
+                        .apply(Vec3::from(MARKER_TEMPLATE_MM[i]))
+                        .distance(self.triangulated[t as usize].position_world_mm);
+                    if r > worst.0 {
+                        worst = (r, i);
+                    }
+                }
+                if worst.0 <= self.config.segment_residual_mm {
+                    *fit_slot = Some(fit);
+                    break;
+                }
+                if excluded.is_some() {
+                    break;
+                }
+                excluded = Some(worst.1);
+            }
+            if let (Some(_), Some(i)) = (*fit_slot, excluded) {
+                self.label[i] = None;
+                self.fixed[i] = false;
+                stats.segment_dropped += 1;
+            }
+        }
+        for (i, m) in markers.iter_mut().enumerate() {
+            if self.label[i].is_some() {
+                continue;
+            }
+            if let Some(fit) = fits[MARKER_SEGMENT[i] as usize] {
+                *m = fit.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
+            }
+        }
+        let mut sum = [Vec3::ZERO; JOINT_COUNT];
+        let mut weight = [0.0f32; JOINT_COUNT];
+        for sj in SEGMENT_JOINTS {
+            let Some(fit) = fits[sj.segment as usize] else {
+                continue;
+            };
+            if sj.spread_mm > self.config.segment_joint_spread_mm {
+                continue;
+            }
+            let w = 1.0 / (sj.spread_mm * sj.spread_mm).max(1.0);
+            sum[sj.joint as usize] += fit.apply(Vec3::from(sj.template_mm)) * w;
+            weight[sj.joint as usize] += w;
+        }
+        for ((j, s), w) in joints.iter_mut().zip(sum).zip(weight) {
+            if w > 0.0 {
+                *j = s / w;
+            }
+        }
+        stats.segments = fits.iter().filter(|f| f.is_some()).count() as u16;
     }
 
     /// Pairs the current markers with the triangulated points, closest first.
@@ -828,6 +1047,62 @@ mod tests {
         let relb = crate::body::marker_index("RELB").unwrap_or(0);
         assert!(markers[relb].distance(truth[relb]) > 0.9 * before);
         assert!(r.label_of(relb).is_none());
+    }
+
+    #[test]
+    fn four_measured_markers_of_a_segment_place_its_others_and_its_joints() {
+        // The left forearm's markers (the hand's are on it too) where its template says,
+        // turned and moved; the model put everything 30 mm off.
+        let pose = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::new(0.3, 0.2, 1.0).normalize(), 1.1),
+            scale: 1.03,
+            translation: Vec3::new(400.0, 1200.0, 150.0),
+        };
+        let segment = joint::LEFT_FORE_ARM;
+        let members: HVec<usize, 8> = (0..MARKER_COUNT)
+            .filter(|&i| MARKER_SEGMENT[i] as usize == segment)
+            .collect();
+        assert!(members.len() >= 6);
+        let truth: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        let offset = Vec3::new(0.0, 30.0, 0.0);
+        let mut markers = truth.map(|m| m + offset);
+        let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+        let mut joint_truth = joints;
+        for sj in SEGMENT_JOINTS
+            .iter()
+            .filter(|sj| sj.segment as usize == segment)
+        {
+            joint_truth[sj.joint as usize] = pose.apply(Vec3::from(sj.template_mm));
+            joints[sj.joint as usize] = joint_truth[sj.joint as usize] + offset;
+        }
+        // Cameras 0 and 1 saw four of them.
+        let mut cloud: HVec<CloudPoint, 16> = HVec::new();
+        for (n, &i) in members.iter().take(4).enumerate() {
+            let _ = cloud.push(seen(0, truth[i], 20.0 - n as f32));
+            let _ = cloud.push(seen(1, truth[i], n as f32 - 15.0));
+        }
+        let mut r = Refiner::new(RefineConfig::default());
+        let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+        assert_eq!((s.triangulated, s.labelled, s.segments), (4, 4, 1), "{s:?}");
+        for &i in &members {
+            let e = markers[i].distance(truth[i]);
+            assert!(e < 1.0, "marker {i}: {e} mm");
+        }
+        for j in [joint::LEFT_FORE_ARM, joint::LEFT_HAND] {
+            let e = joints[j].distance(joint_truth[j]);
+            assert!(e < 1.0, "joint {j}: {e} mm");
+        }
+        // With segments off the unmeasured members only follow the field.
+        let mut markers = truth.map(|m| m + offset);
+        let mut r = Refiner::new(RefineConfig {
+            segment_min_markers: 0,
+            segment_match_min: 0,
+            ..RefineConfig::default()
+        });
+        r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+        let unmeasured = members[4..].iter().map(|&i| markers[i].distance(truth[i]));
+        assert!(unmeasured.fold(0.0f32, f32::max) > 1.0);
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! `democap-eval refine-tables --dataset target/datasets/train`
 //! (`democap_tools::refine::refine_tables`, 67431 samples), in the body's marker and joint order.
 
+use super::segment::SegmentJoint;
 use crate::body::{JOINT_COUNT, MARKER_COUNT};
 
 /// Directions from the body, 30 degrees each.
@@ -146,4 +147,107 @@ pub const JOINT_MARKER_MM: [[f32; MARKER_COUNT]; JOINT_COUNT] = [
     [1155.4, 920.0, 863.3, 437.4, 1081.3, 907.7, 583.3, 793.2, 1103.3, 780.3, 861.5, 553.6, 484.4, 768.1, 802.2, 784.8, 50.6, 78.1, 533.6, 516.8, 791.9, 780.9, 169.7, 229.2, 546.6, 833.6, 518.1, 1062.8, 923.8, 621.9, 776.6, 1087.9, 730.1, 889.1, 595.8, 517.0, 735.7, 699.4, 694.2, 273.7, 188.6, 596.1, 616.4, 685.3, 688.8, 342.0, 347.4, 626.3, 838.4, 715.6, 777.4, 561.9, 601.8],
     [1578.5, 1325.9, 1292.3, 35.4, 1494.4, 1314.2, 979.7, 1202.8, 1528.1, 1191.7, 1290.3, 986.5, 58.7, 1179.4, 1212.4, 1202.3, 480.8, 460.7, 138.2, 132.9, 1195.6, 1189.8, 317.0, 676.9, 181.8, 1242.5, 345.1, 1473.5, 1321.3, 1007.9, 1160.4, 1508.9, 1111.2, 1307.0, 1011.7, 309.8, 1126.8, 1075.7, 1081.4, 564.8, 522.1, 361.1, 394.7, 1043.2, 1058.2, 420.3, 694.9, 394.8, 1227.8, 1148.1, 1174.4, 997.9, 991.9],
     [1664.2, 1420.0, 1375.9, 135.8, 1586.0, 1408.5, 1076.6, 1291.7, 1614.1, 1276.3, 1374.9, 1069.4, 171.2, 1269.3, 1290.4, 1284.2, 553.9, 528.7, 38.5, 45.3, 1274.0, 1271.6, 405.7, 749.6, 54.9, 1333.1, 391.5, 1563.8, 1415.9, 1104.3, 1250.3, 1594.1, 1196.2, 1392.1, 1095.1, 372.9, 1218.3, 1152.5, 1160.9, 637.5, 592.8, 352.7, 395.9, 1121.2, 1140.9, 481.0, 782.8, 377.3, 1319.9, 1229.2, 1271.4, 1076.1, 1089.7],
+];
+
+/// `MARKER_SEGMENT[m]`: the segment (joint id of its bone) marker m is fixed on.
+#[rustfmt::skip]
+pub const MARKER_SEGMENT: [u8; MARKER_COUNT] = [4, 4, 3, 16, 4, 3, 0, 9, 4, 9, 3, 0, 17, 9, 9, 9, 15, 15, 17, 17, 9, 9, 16, 15, 17, 8, 12, 4, 3, 0, 5, 4, 6, 3, 0, 13, 6, 6, 6, 11, 11, 13, 13, 6, 6, 12, 11, 13, 5, 3, 3, 0, 0];
+
+/// `MARKER_TEMPLATE_MM[m]`: marker m's place in its segment's template, mm (segments
+/// of fewer than three markers have none: zero).
+#[rustfmt::skip]
+pub const MARKER_TEMPLATE_MM: [[f32; 3]; MARKER_COUNT] = [
+    [28.89, 104.86, -22.86],
+    [-41.88, -174.38, 31.51],
+    [63.67, 27.83, -56.19],
+    [0.00, 0.00, 0.00],
+    [-84.13, 0.48, -18.74],
+    [-151.08, 58.79, -32.31],
+    [-131.34, -6.89, -11.08],
+    [-51.58, 175.86, 83.97],
+    [-18.13, 49.69, -89.20],
+    [-40.20, 30.87, 8.74],
+    [-26.11, 27.30, -128.75],
+    [-15.79, -6.40, -137.94],
+    [-80.97, 55.72, 102.32],
+    [-0.63, 142.01, 153.37],
+    [59.73, -117.69, -99.97],
+    [65.22, -37.03, -34.99],
+    [-44.81, -55.26, -13.86],
+    [47.39, -86.97, 66.79],
+    [41.09, -17.39, 7.05],
+    [-11.26, -5.91, -53.06],
+    [-4.10, -139.54, -79.49],
+    [-28.45, -54.48, -31.65],
+    [0.00, 0.00, 0.00],
+    [-2.57, 142.23, -52.93],
+    [51.13, -32.42, -56.31],
+    [0.00, 0.00, 0.00],
+    [0.00, 0.00, 0.00],
+    [24.95, -14.94, 77.29],
+    [-2.62, 58.51, 147.60],
+    [-12.52, 10.18, 124.85],
+    [0.00, 0.00, 0.00],
+    [90.29, 34.29, 21.99],
+    [-13.40, 73.01, 26.01],
+    [123.56, 35.42, 58.06],
+    [126.04, 5.41, 35.51],
+    [-115.91, 73.53, 52.70],
+    [-155.39, 177.76, -19.56],
+    [78.25, -65.50, -25.85],
+    [40.87, -21.58, -44.86],
+    [38.01, -53.21, 14.13],
+    [-13.75, -79.94, -84.52],
+    [16.65, -13.40, -38.14],
+    [43.92, -22.94, 22.62],
+    [51.01, -120.26, 29.97],
+    [-1.34, -43.43, 34.28],
+    [0.00, 0.00, 0.00],
+    [-24.26, 133.14, 70.39],
+    [55.34, -37.19, -37.18],
+    [0.00, 0.00, 0.00],
+    [87.27, -124.72, -62.68],
+    [-94.68, -83.13, 74.28],
+    [108.35, -4.99, -82.46],
+    [-74.74, 2.69, 71.11],
+];
+
+/// The joints fixed on a segment, with their places in its template.
+#[rustfmt::skip]
+pub const SEGMENT_JOINTS: &[SegmentJoint] = &[
+    SegmentJoint { segment: 0, joint: 0, template_mm: [2.20, -103.70, -0.36], spread_mm: 5.57 },
+    SegmentJoint { segment: 0, joint: 1, template_mm: [-14.86, 70.22, 0.64], spread_mm: 20.42 },
+    SegmentJoint { segment: 0, joint: 2, template_mm: [-19.96, 170.36, 0.04], spread_mm: 24.44 },
+    SegmentJoint { segment: 0, joint: 3, template_mm: [-12.31, 351.43, -5.02], spread_mm: 21.89 },
+    SegmentJoint { segment: 0, joint: 5, template_mm: [44.88, 311.99, 91.24], spread_mm: 22.89 },
+    SegmentJoint { segment: 0, joint: 8, template_mm: [-97.50, 316.90, -78.93], spread_mm: 23.08 },
+    SegmentJoint { segment: 0, joint: 11, template_mm: [51.27, -123.80, 54.88], spread_mm: 7.84 },
+    SegmentJoint { segment: 0, joint: 15, template_mm: [-42.06, -132.35, -55.88], spread_mm: 7.98 },
+    SegmentJoint { segment: 3, joint: 0, template_mm: [-3.42, -380.24, 14.57], spread_mm: 10.12 },
+    SegmentJoint { segment: 3, joint: 1, template_mm: [-16.05, -205.91, 13.82], spread_mm: 20.67 },
+    SegmentJoint { segment: 3, joint: 2, template_mm: [-18.46, -105.67, 12.06], spread_mm: 23.66 },
+    SegmentJoint { segment: 3, joint: 3, template_mm: [-5.28, 75.06, 4.28], spread_mm: 18.39 },
+    SegmentJoint { segment: 3, joint: 4, template_mm: [2.67, 144.96, -0.89], spread_mm: 29.30 },
+    SegmentJoint { segment: 3, joint: 5, template_mm: [51.54, 35.17, 102.63], spread_mm: 11.48 },
+    SegmentJoint { segment: 3, joint: 8, template_mm: [-92.04, 42.10, -69.85], spread_mm: 11.22 },
+    SegmentJoint { segment: 3, joint: 11, template_mm: [44.54, -401.12, 69.43], spread_mm: 15.70 },
+    SegmentJoint { segment: 3, joint: 15, template_mm: [-47.83, -408.24, -40.08], spread_mm: 16.19 },
+    SegmentJoint { segment: 4, joint: 3, template_mm: [13.51, -154.03, -21.88], spread_mm: 11.25 },
+    SegmentJoint { segment: 4, joint: 4, template_mm: [7.74, -82.16, -21.10], spread_mm: 4.30 },
+    SegmentJoint { segment: 4, joint: 5, template_mm: [73.03, -192.23, 76.27], spread_mm: 15.99 },
+    SegmentJoint { segment: 4, joint: 8, template_mm: [-62.63, -197.89, -102.96], spread_mm: 16.75 },
+    SegmentJoint { segment: 6, joint: 6, template_mm: [-99.67, 177.34, 17.62], spread_mm: 5.98 },
+    SegmentJoint { segment: 6, joint: 7, template_mm: [16.87, -41.22, -9.24], spread_mm: 3.38 },
+    SegmentJoint { segment: 9, joint: 9, template_mm: [-45.87, 137.09, 96.55], spread_mm: 4.37 },
+    SegmentJoint { segment: 9, joint: 10, template_mm: [13.39, -65.76, -35.51], spread_mm: 3.41 },
+    SegmentJoint { segment: 11, joint: 0, template_mm: [-116.63, 378.87, -60.39], spread_mm: 26.28 },
+    SegmentJoint { segment: 11, joint: 11, template_mm: [-67.66, 361.72, -4.98], spread_mm: 19.23 },
+    SegmentJoint { segment: 11, joint: 12, template_mm: [3.36, -72.79, -8.06], spread_mm: 5.75 },
+    SegmentJoint { segment: 13, joint: 13, template_mm: [-66.29, 60.58, 50.27], spread_mm: 6.30 },
+    SegmentJoint { segment: 13, joint: 14, template_mm: [23.08, -16.67, -8.11], spread_mm: 4.01 },
+    SegmentJoint { segment: 15, joint: 0, template_mm: [-6.29, 392.34, 113.11], spread_mm: 24.91 },
+    SegmentJoint { segment: 15, joint: 15, template_mm: [-50.29, 363.40, 58.20], spread_mm: 18.94 },
+    SegmentJoint { segment: 15, joint: 16, template_mm: [-15.28, -73.96, 22.28], spread_mm: 5.64 },
+    SegmentJoint { segment: 17, joint: 17, template_mm: [-62.90, 63.96, 47.18], spread_mm: 6.64 },
+    SegmentJoint { segment: 17, joint: 18, template_mm: [13.10, -21.31, -18.47], spread_mm: 4.18 },
 ];

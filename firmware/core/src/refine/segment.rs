@@ -1,0 +1,393 @@
+//! Rigid segments: the similarity (rotation, scale, translation) that best maps a body
+//! segment's template onto the markers measured on it (Horn's quaternion method: the
+//! rotation is the eigenvector of the largest eigenvalue of a symmetric 4 x 4 matrix, found
+//! by Jacobi rotations). A simulated or real marker sits on its bone at a fixed offset, so
+//! three or more measured markers of one segment place its joints and its other markers.
+
+use glam::{Quat, Vec3};
+
+/// A joint fixed on a body segment: where it sits in the segment's template.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SegmentJoint {
+    /// The segment (the joint id of the bone its markers are fixed on).
+    pub segment: u8,
+    pub joint: u8,
+    pub template_mm: [f32; 3],
+    /// How far the joint strays from that place over the training split, RMS, mm.
+    pub spread_mm: f32,
+}
+
+/// `p -> rotation * (scale * p) + translation`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Similarity {
+    pub rotation: Quat,
+    pub scale: f32,
+    pub translation: Vec3,
+}
+
+impl Similarity {
+    pub fn apply(&self, p: Vec3) -> Vec3 {
+        self.rotation * (p * self.scale) + self.translation
+    }
+}
+
+/// The eigenvector of the largest eigenvalue of the symmetric `m` (cyclic Jacobi).
+fn largest_eigenvector(mut m: [[f64; 4]; 4]) -> [f64; 4] {
+    let mut v = [[0.0f64; 4]; 4];
+    for (i, row) in v.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    for _sweep in 0..24 {
+        let mut off = 0.0;
+        for (p, row) in m.iter().enumerate() {
+            for q in row.iter().skip(p + 1) {
+                off += q * q;
+            }
+        }
+        if off < 1e-24 {
+            break;
+        }
+        for p in 0..4 {
+            for q in (p + 1)..4 {
+                if m[p][q].abs() < 1e-300 {
+                    continue;
+                }
+                let theta = (m[q][q] - m[p][p]) / (2.0 * m[p][q]);
+                let t = theta.signum() / (theta.abs() + libm::sqrt(theta * theta + 1.0));
+                let c = 1.0 / libm::sqrt(t * t + 1.0);
+                let s = t * c;
+                for row in m.iter_mut() {
+                    let (a, b) = (row[p], row[q]);
+                    row[p] = c * a - s * b;
+                    row[q] = s * a + c * b;
+                }
+                let (row_p, row_q) = (m[p], m[q]);
+                for (k, (a, b)) in row_p.into_iter().zip(row_q).enumerate() {
+                    m[p][k] = c * a - s * b;
+                    m[q][k] = s * a + c * b;
+                }
+                for row in v.iter_mut() {
+                    let (a, b) = (row[p], row[q]);
+                    row[p] = c * a - s * b;
+                    row[q] = s * a + c * b;
+                }
+            }
+        }
+    }
+    let mut best = 0;
+    for i in 1..4 {
+        if m[i][i] > m[best][best] {
+            best = i;
+        }
+    }
+    [v[0][best], v[1][best], v[2][best], v[3][best]]
+}
+
+/// The similarity minimizing `sum |fit(template[k]) - measured[k]|^2` over the pairs given
+/// (`with_scale = false`: scale 1). `None` for fewer than three pairs or a degenerate
+/// (collinear) template.
+pub fn fit_similarity(
+    pairs: impl Iterator<Item = (Vec3, Vec3)> + Clone,
+    with_scale: bool,
+) -> Option<Similarity> {
+    let mut n = 0usize;
+    let (mut ca, mut cb) = (Vec3::ZERO, Vec3::ZERO);
+    for (a, b) in pairs.clone() {
+        ca += a;
+        cb += b;
+        n += 1;
+    }
+    if n < 3 {
+        return None;
+    }
+    ca /= n as f32;
+    cb /= n as f32;
+    let mut s = [[0.0f64; 3]; 3];
+    let mut spread_a = 0.0f64;
+    for (a, b) in pairs.clone() {
+        let (a, b) = (a - ca, b - cb);
+        let (a, b) = (a.to_array(), b.to_array());
+        for i in 0..3 {
+            spread_a += f64::from(a[i]) * f64::from(a[i]);
+            for j in 0..3 {
+                s[i][j] += f64::from(a[i]) * f64::from(b[j]);
+            }
+        }
+    }
+    if spread_a < 1e-6 {
+        return None;
+    }
+    let [[sxx, sxy, sxz], [syx, syy, syz], [szx, szy, szz]] = s;
+    let m = [
+        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+    ];
+    let [w, x, y, z] = largest_eigenvector(m);
+    let rotation = Quat::from_xyzw(x as f32, y as f32, z as f32, w as f32).normalize();
+    if !rotation.is_finite() {
+        return None;
+    }
+    let scale = if with_scale {
+        let mut num = 0.0f64;
+        for (a, b) in pairs {
+            num += f64::from((b - cb).dot(rotation * (a - ca)));
+        }
+        (num / spread_a) as f32
+    } else {
+        1.0
+    };
+    if !(scale.is_finite() && scale > 0.0) {
+        return None;
+    }
+    Some(Similarity {
+        rotation,
+        scale,
+        translation: cb - rotation * (ca * scale),
+    })
+}
+
+/// Most markers one segment has.
+pub const MAX_MEMBERS: usize = 8;
+/// Most candidate points one segment's match looks at.
+pub const MAX_CANDIDATES: usize = 24;
+
+/// The best rigid match of a segment's markers to measured points.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SegmentMatch {
+    pub fit: Similarity,
+    /// Per member: the candidate point it matched.
+    pub points: [Option<u8>; MAX_MEMBERS],
+    pub inliers: u8,
+    /// Mean distance of the fitted members from their predicted places, mm.
+    pub prior_mm: f32,
+}
+
+/// Matches a segment's `template` (its members' template places) to measured `points` by
+/// shape: every triple of members whose three distances the distances of a triple of points
+/// repeat (within `tolerance_mm` plus `tolerance_share` of the distance) seeds a fit; each
+/// other member joins at the nearest free point within `inlier_mm` of its fitted place. The
+/// match with the most members wins, the one nearest the `predicted` places (mean, at most
+/// `prior_gate_mm`) among equals; a fit scaling the template outside `scale_range` is none.
+#[allow(clippy::too_many_arguments)]
+pub fn match_segment(
+    template: &[Vec3],
+    predicted: &[Vec3],
+    points: &[Vec3],
+    tolerance_mm: f32,
+    tolerance_share: f32,
+    inlier_mm: f32,
+    prior_gate_mm: f32,
+    scale_range: (f32, f32),
+) -> Option<SegmentMatch> {
+    let m = template.len().min(predicted.len()).min(MAX_MEMBERS);
+    let n = points.len().min(MAX_CANDIDATES);
+    if m < 3 || n < 3 {
+        return None;
+    }
+    let compatible = |a: usize, b: usize, p: usize, q: usize| {
+        let d = template[a].distance(template[b]);
+        p != q && (points[p].distance(points[q]) - d).abs() < tolerance_mm + tolerance_share * d
+    };
+    let mut best: Option<SegmentMatch> = None;
+    for a in 0..m {
+        for b in (a + 1)..m {
+            for c in (b + 1)..m {
+                for p in 0..n {
+                    for q in 0..n {
+                        if !compatible(a, b, p, q) {
+                            continue;
+                        }
+                        for r in 0..n {
+                            if !(compatible(a, c, p, r) && compatible(b, c, q, r)) {
+                                continue;
+                            }
+                            let seed = [(a, p), (b, q), (c, r)];
+                            let Some(fit) = fit_similarity(
+                                seed.iter().map(|&(i, k)| (template[i], points[k])),
+                                true,
+                            ) else {
+                                continue;
+                            };
+                            if fit.scale < scale_range.0 || fit.scale > scale_range.1 {
+                                continue;
+                            }
+                            let mut taken = [false; MAX_CANDIDATES];
+                            let mut matched = [None; MAX_MEMBERS];
+                            for &(i, k) in &seed {
+                                taken[k] = true;
+                                matched[i] = Some(k as u8);
+                            }
+                            let mut inliers = 3u8;
+                            let mut prior = 0.0;
+                            for i in 0..m {
+                                let at = fit.apply(template[i]);
+                                prior += at.distance(predicted[i]);
+                                if matched[i].is_some() {
+                                    continue;
+                                }
+                                let mut nearest = (inlier_mm, None);
+                                for (k, pt) in points.iter().enumerate().take(n) {
+                                    let d = pt.distance(at);
+                                    if !taken[k] && d < nearest.0 {
+                                        nearest = (d, Some(k));
+                                    }
+                                }
+                                if let (_, Some(k)) = nearest {
+                                    taken[k] = true;
+                                    matched[i] = Some(k as u8);
+                                    inliers += 1;
+                                }
+                            }
+                            let prior_mm = prior / m as f32;
+                            if prior_mm > prior_gate_mm {
+                                continue;
+                            }
+                            let better = match &best {
+                                None => true,
+                                Some(b) => {
+                                    inliers > b.inliers
+                                        || (inliers == b.inliers && prior_mm < b.prior_mm)
+                                }
+                            };
+                            if better {
+                                best = Some(SegmentMatch {
+                                    fit,
+                                    points: matched,
+                                    inliers,
+                                    prior_mm,
+                                });
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn recovers_a_known_similarity_from_three_and_more_points() {
+        let truth = Similarity {
+            rotation: Quat::from_axis_angle(Vec3::new(0.3, -0.8, 0.5).normalize(), 2.4),
+            scale: 1.07,
+            translation: Vec3::new(120.0, -40.0, 900.0),
+        };
+        let template = [
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(100.0, 10.0, -5.0),
+            Vec3::new(20.0, 80.0, 30.0),
+            Vec3::new(-30.0, 40.0, 90.0),
+        ];
+        for n in 3..=4 {
+            let pairs = template[..n].iter().map(|a| (*a, truth.apply(*a)));
+            let fit = fit_similarity(pairs, true).unwrap();
+            assert!((fit.scale - truth.scale).abs() < 1e-4, "{fit:?}");
+            for a in &template {
+                assert!(
+                    fit.apply(*a).distance(truth.apply(*a)) < 0.05,
+                    "{n}: {fit:?}"
+                );
+            }
+            // Without scale: the rotation is still found (the points come out 7 % small).
+            let pairs = template[..n].iter().map(|a| (*a, truth.apply(*a)));
+            let rigid = fit_similarity(pairs, false).unwrap();
+            assert_eq!(rigid.scale, 1.0);
+            assert!(rigid.rotation.angle_between(truth.rotation) < 1e-3);
+        }
+    }
+
+    #[test]
+    fn too_few_or_collinear_points_have_no_fit() {
+        let two = [(Vec3::ZERO, Vec3::ONE), (Vec3::X, Vec3::Y)];
+        assert!(fit_similarity(two.iter().copied(), true).is_none());
+        let same = [(Vec3::ONE, Vec3::ZERO); 4];
+        assert!(fit_similarity(same.iter().copied(), true).is_none());
+    }
+
+    #[test]
+    fn a_segment_is_found_by_its_shape_among_other_points_and_a_wrong_shape_is_not() {
+        let template = [
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(120.0, 0.0, 10.0),
+            Vec3::new(30.0, 90.0, -20.0),
+            Vec3::new(-40.0, 50.0, 80.0),
+            Vec3::new(60.0, -70.0, 40.0),
+        ];
+        let truth = Similarity {
+            rotation: Quat::from_axis_angle(Vec3::new(0.2, 1.0, -0.3).normalize(), 0.9),
+            scale: 0.95,
+            translation: Vec3::new(300.0, 1000.0, -200.0),
+        };
+        // Four of the five measured (member 2 is not), shuffled among two other points.
+        let points = [
+            truth.apply(template[3]),
+            Vec3::new(350.0, 1060.0, -150.0),
+            truth.apply(template[0]),
+            truth.apply(template[4]),
+            Vec3::new(260.0, 950.0, -260.0),
+            truth.apply(template[1]),
+        ];
+        // The model's places: 60 mm off, all the same way.
+        let predicted = template.map(|t| truth.apply(t) + Vec3::new(60.0, 0.0, 0.0));
+        let found = match_segment(
+            &template,
+            &predicted,
+            &points,
+            8.0,
+            0.08,
+            10.0,
+            150.0,
+            (0.8, 1.25),
+        )
+        .unwrap();
+        assert_eq!(found.inliers, 4);
+        assert_eq!(
+            found.points,
+            [Some(2), Some(5), None, Some(0), Some(3), None, None, None]
+        );
+        assert!(
+            found
+                .fit
+                .apply(template[2])
+                .distance(truth.apply(template[2]))
+                < 0.5
+        );
+        // Too far from the model's places: none.
+        let far = template.map(|t| truth.apply(t) + Vec3::new(400.0, 0.0, 0.0));
+        assert!(
+            match_segment(
+                &template,
+                &far,
+                &points,
+                8.0,
+                0.08,
+                10.0,
+                150.0,
+                (0.8, 1.25)
+            )
+            .is_none()
+        );
+        // The same points stretched by half along one axis: no four of them keep the shape
+        // (a triple across the stretch may; the refiner asks for four).
+        let stretched = points.map(|p| Vec3::new(p.x * 1.5, p.y, p.z));
+        let predicted = predicted.map(|p| Vec3::new(p.x * 1.5, p.y, p.z));
+        let found = match_segment(
+            &template,
+            &predicted,
+            &stretched,
+            8.0,
+            0.08,
+            10.0,
+            150.0,
+            (0.8, 1.25),
+        );
+        assert!(found.is_none_or(|f| f.inliers < 4), "{found:?}");
+    }
+}
