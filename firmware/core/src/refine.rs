@@ -33,6 +33,18 @@
 //!    now but one camera did takes the point of that camera's ray nearest that place (within
 //!    `ray_track_gate_mm` of the ray), its distance along the ray weighed between the
 //!    prediction (`track_sigma_mm`) and the measured depth.
+//! 6. **Match segments** (`segment_match_min`): each body segment ([`MARKER_SEGMENT`]) is
+//!    matched by shape to the triangulated points near its markers (`segment.rs`); a match
+//!    of enough markers relabels them.
+//! 7. **Fit segments** (`segment_min_markers`): a segment with three or more measured
+//!    markers takes its template ([`MARKER_TEMPLATE_MM`]) by a similarity fit, which
+//!    places its other markers and the joints fixed on it ([`SEGMENT_JOINTS`]); a marker
+//!    far off its fitted place loses its label. Ray tracking runs before this step
+//!    (`segment_rays`), so its markers count as measured.
+//! 8. **Keep shapes** (`segment_rigidify`): a segment not fitted takes its template fitted
+//!    to where the model and the field put its markers.
+//! 9. **Joints follow** (`segment_joint_field`): joints no fit placed move with the fitted
+//!    joints.
 //!
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
@@ -105,6 +117,18 @@ pub struct RefineConfig {
     pub segment_joint_spread_mm: f32,
     /// The fit scales the template too (the subject's size).
     pub segment_scale: bool,
+    /// Markers ray tracking placed on one camera's ray count as measured in the fits (ray
+    /// tracking then runs before the fits, not after).
+    pub segment_rays: bool,
+    /// A segment not fitted to measured markers takes its template fitted to where the model
+    /// and the field put its markers (the model's markers of one segment do not keep its
+    /// shape); its measured markers stay.
+    pub segment_rigidify: bool,
+    /// The joints no segment fit placed move with the ones it placed (weights as the field's
+    /// on the joints' distances in the model's pose).
+    pub segment_joint_field: bool,
+    /// `field_shrink` for the joints' field of the labelled markers' displacements.
+    pub joint_field_shrink: f32,
     /// Segments are matched to the triangulated points by shape before they are fitted: a
     /// match of at least this many markers relabels them (0: off).
     pub segment_match_min: u8,
@@ -125,7 +149,7 @@ impl Default for RefineConfig {
             depth_gate_sigmas: 3.0,
             label_gate_mm: 120.0,
             field_scale_mm: 100.0,
-            field_shrink: 1.0,
+            field_shrink: 0.3,
             rounds: 2,
             visibility_weight_mm: 20.0,
             visibility_floor: 1e-3,
@@ -136,6 +160,10 @@ impl Default for RefineConfig {
             segment_residual_mm: 10.0,
             segment_joint_spread_mm: 20.0,
             segment_scale: true,
+            segment_rays: true,
+            segment_rigidify: true,
+            segment_joint_field: true,
+            joint_field_shrink: 1.0,
             segment_match_min: 4,
             segment_match_tolerance_mm: 8.0,
             segment_match_share: 0.08,
@@ -187,6 +215,9 @@ impl RefineConfig {
         }
         if !(self.field_shrink.is_finite() && self.field_shrink >= 0.0) {
             return Err(RefineConfigError::NotPositive("field_shrink"));
+        }
+        if !(self.joint_field_shrink.is_finite() && self.joint_field_shrink >= 0.0) {
+            return Err(RefineConfigError::NotPositive("joint_field_shrink"));
         }
         if !(self.visibility_weight_mm.is_finite() && self.visibility_weight_mm >= 0.0) {
             return Err(RefineConfigError::NotPositive("visibility_weight_mm"));
@@ -563,10 +594,14 @@ impl Refiner {
                 self.place(markers);
             }
         }
+        if self.config.segment_rays {
+            stats.ray_tracked =
+                self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
+        }
         if labelled > 0 {
             for (j, distances) in joints.iter_mut().zip(JOINT_MARKER_MM.iter()) {
                 if j.is_finite() {
-                    *j += self.field(distances);
+                    *j += self.field(distances, self.config.joint_field_shrink);
                 }
             }
             if self.config.segment_min_markers > 0 {
@@ -575,7 +610,10 @@ impl Refiner {
             }
         }
         stats.labelled = labelled;
-        stats.ray_tracked = self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
+        if !self.config.segment_rays {
+            stats.ray_tracked =
+                self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
+        }
         self.before = self.last;
         self.before_measured = self.last_measured;
         self.last = *markers;
@@ -590,7 +628,9 @@ impl Refiner {
         for (i, m) in markers.iter_mut().enumerate() {
             *m = match self.label[i] {
                 Some(k) => self.triangulated[k as usize].position_world_mm,
-                None => self.predicted[i] + self.field(&MARKER_MARKER_MM[i]),
+                None => {
+                    self.predicted[i] + self.field(&MARKER_MARKER_MM[i], self.config.field_shrink)
+                }
             };
         }
     }
@@ -777,34 +817,33 @@ impl Refiner {
         stats: &mut RefineStats,
     ) {
         let min = self.config.segment_min_markers as usize;
+        // Where each marker was measured: its triangulated point, or (`segment_rays`) where
+        // ray tracking put it on one camera's ray.
+        let measured: [Option<Vec3>; MARKER_COUNT] =
+            core::array::from_fn(|i| match self.label[i] {
+                Some(t) => Some(self.triangulated[t as usize].position_world_mm),
+                None if self.config.segment_rays && self.ray_mask[i] != 0 => Some(markers[i]),
+                None => None,
+            });
         let mut fits = [None; JOINT_COUNT];
         for (segment, fit_slot) in fits.iter_mut().enumerate() {
             let mut excluded = None;
             for _attempt in 0..2 {
-                let pairs = (0..MARKER_COUNT).filter_map(|i| {
-                    let t = self.label[i]?;
-                    (MARKER_SEGMENT[i] as usize == segment && excluded != Some(i)).then(|| {
-                        (
-                            Vec3::from(MARKER_TEMPLATE_MM[i]),
-                            self.triangulated[t as usize].position_world_mm,
-                        )
-                    })
+                let members = (0..MARKER_COUNT).filter_map(|i| {
+                    let at = measured[i]?;
+                    (MARKER_SEGMENT[i] as usize == segment && excluded != Some(i))
+                        .then(|| (i, Vec3::from(MARKER_TEMPLATE_MM[i]), at))
                 });
-                if pairs.clone().count() < min.max(3) {
+                if members.clone().count() < min.max(3) {
                     break;
                 }
+                let pairs = members.clone().map(|(_, t, at)| (t, at));
                 let Some(fit) = segment::fit_similarity(pairs, self.config.segment_scale) else {
                     break;
                 };
                 let mut worst = (0.0f32, 0usize);
-                for i in 0..MARKER_COUNT {
-                    let Some(t) = self.label[i] else { continue };
-                    if MARKER_SEGMENT[i] as usize != segment || excluded == Some(i) {
-                        continue;
-                    }
-                    let r = fit
-                        .apply(Vec3::from(MARKER_TEMPLATE_MM[i]))
-                        .distance(self.triangulated[t as usize].position_world_mm);
+                for (i, t, at) in members {
+                    let r = fit.apply(t).distance(at);
                     if r > worst.0 {
                         worst = (r, i);
                     }
@@ -821,14 +860,30 @@ impl Refiner {
             if let (Some(_), Some(i)) = (*fit_slot, excluded) {
                 self.label[i] = None;
                 self.fixed[i] = false;
+                self.ray_mask[i] = 0;
                 stats.segment_dropped += 1;
             }
         }
+        let mut rigid = [None; JOINT_COUNT];
+        if self.config.segment_rigidify {
+            for (segment, slot) in rigid.iter_mut().enumerate() {
+                if fits[segment].is_some() {
+                    continue;
+                }
+                let members = (0..MARKER_COUNT)
+                    .filter(|i| MARKER_SEGMENT[*i] as usize == segment)
+                    .map(|i| (Vec3::from(MARKER_TEMPLATE_MM[i]), markers[i]));
+                if members.clone().count() >= 3 {
+                    *slot = segment::fit_similarity(members, self.config.segment_scale);
+                }
+            }
+        }
         for (i, m) in markers.iter_mut().enumerate() {
-            if self.label[i].is_some() {
+            if self.label[i].is_some() || self.ray_mask[i] != 0 {
                 continue;
             }
-            if let Some(fit) = fits[MARKER_SEGMENT[i] as usize] {
+            let segment = MARKER_SEGMENT[i] as usize;
+            if let Some(fit) = fits[segment].or(rigid[segment]) {
                 *m = fit.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
             }
         }
@@ -845,9 +900,33 @@ impl Refiner {
             sum[sj.joint as usize] += fit.apply(Vec3::from(sj.template_mm)) * w;
             weight[sj.joint as usize] += w;
         }
+        let before = *joints;
         for ((j, s), w) in joints.iter_mut().zip(sum).zip(weight) {
             if w > 0.0 {
                 *j = s / w;
+            }
+        }
+        if self.config.segment_joint_field {
+            let inv = 1.0 / (2.0 * self.config.field_scale_mm * self.config.field_scale_mm);
+            let moved = *joints;
+            for (j, joint) in joints.iter_mut().enumerate() {
+                if weight[j] > 0.0 {
+                    continue;
+                }
+                let mut sum = Vec3::ZERO;
+                let mut wsum = 0.0;
+                for k in 0..JOINT_COUNT {
+                    if weight[k] == 0.0 {
+                        continue;
+                    }
+                    let d2 = before[j].distance_squared(before[k]);
+                    let w = exp(-d2 * inv);
+                    sum += (moved[k] - before[k]) * w;
+                    wsum += w;
+                }
+                if wsum > 0.0 {
+                    *joint += sum / (wsum + self.config.field_shrink).max(1e-12);
+                }
             }
         }
         stats.segments = fits.iter().filter(|f| f.is_some()).count() as u16;
@@ -909,7 +988,7 @@ impl Refiner {
 
     /// The labelled markers' displacements, weighted by their body distances to the point
     /// being moved (`distances_mm[k]`: its mean distance from marker `k`).
-    fn field(&self, distances_mm: &[f32; MARKER_COUNT]) -> Vec3 {
+    fn field(&self, distances_mm: &[f32; MARKER_COUNT], shrink: f32) -> Vec3 {
         let inv = 1.0 / (2.0 * self.config.field_scale_mm * self.config.field_scale_mm);
         let mut sum = Vec3::ZERO;
         let mut weight = 0.0;
@@ -920,7 +999,7 @@ impl Refiner {
             sum += (self.triangulated[*t as usize].position_world_mm - self.predicted[k]) * w;
             weight += w;
         }
-        sum / (weight + self.config.field_shrink).max(1e-12)
+        sum / (weight + shrink).max(1e-12)
     }
 }
 
@@ -1103,6 +1182,80 @@ mod tests {
         r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
         let unmeasured = members[4..].iter().map(|&i| markers[i].distance(truth[i]));
         assert!(unmeasured.fold(0.0f32, f32::max) > 1.0);
+    }
+
+    #[test]
+    fn an_unmeasured_segment_keeps_its_shape_and_unmeasured_joints_follow_the_fitted_ones() {
+        // The left forearm measured as above; the model's left foot markers off by 20 mm
+        // each in a different direction (out of the foot's shape).
+        let pose = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::Y, 0.4),
+            scale: 1.0,
+            translation: Vec3::new(200.0, 900.0, 100.0),
+        };
+        let truth: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        let noise = |i: usize| {
+            let a = i as f32 * 2.3;
+            Vec3::new(a.sin(), a.cos(), (0.5 * a).sin()).normalize() * 20.0
+        };
+        let mut markers: [Vec3; MARKER_COUNT] = core::array::from_fn(|i| truth[i] + noise(i));
+        let arm: HVec<usize, 8> = (0..MARKER_COUNT)
+            .filter(|&i| MARKER_SEGMENT[i] as usize == joint::LEFT_FORE_ARM)
+            .collect();
+        let foot: HVec<usize, 8> = (0..MARKER_COUNT)
+            .filter(|&i| MARKER_SEGMENT[i] as usize == joint::LEFT_FOOT)
+            .collect();
+        assert!(foot.len() >= 4);
+        let mut cloud: HVec<CloudPoint, 16> = HVec::new();
+        for (n, &i) in arm.iter().take(4).enumerate() {
+            let _ = cloud.push(seen(0, truth[i], 10.0 - n as f32));
+            let _ = cloud.push(seen(1, truth[i], n as f32 - 5.0));
+        }
+        // The joints: the left elbow and hand 30 mm off, the left arm (the shoulder, which no
+        // fit places) 150 mm above the elbow as far off the same way, the right foot far
+        // from all of them, not moved.
+        let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+        let placed = |j: usize| {
+            SEGMENT_JOINTS
+                .iter()
+                .find(|sj| sj.segment as usize == joint::LEFT_FORE_ARM && sj.joint as usize == j)
+                .map(|sj| pose.apply(Vec3::from(sj.template_mm)))
+                .unwrap()
+        };
+        let (elbow, hand) = (placed(joint::LEFT_FORE_ARM), placed(joint::LEFT_HAND));
+        let shoulder = elbow + Vec3::new(0.0, 150.0, 0.0);
+        let off = Vec3::new(0.0, 0.0, 30.0);
+        joints[joint::LEFT_FORE_ARM] = elbow + off;
+        joints[joint::LEFT_HAND] = hand + off;
+        joints[joint::LEFT_ARM] = shoulder + off;
+        joints[joint::RIGHT_FOOT] = Vec3::new(-2000.0, 0.0, 0.0);
+        let mut r = Refiner::new(RefineConfig::default());
+        r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+        let shape_error = |m: &[Vec3; MARKER_COUNT]| {
+            let mut worst = 0.0f32;
+            for &a in &foot {
+                for &b in &foot {
+                    let want = truth[a].distance(truth[b]);
+                    worst = worst.max((m[a].distance(m[b]) - want).abs());
+                }
+            }
+            worst
+        };
+        let before: [Vec3; MARKER_COUNT] = core::array::from_fn(|i| truth[i] + noise(i));
+        assert!(shape_error(&before) > 10.0);
+        // The template fit keeps the shape to within its scale (within 3 % here).
+        assert!(
+            shape_error(&markers) < 0.03 * 250.0,
+            "{}",
+            shape_error(&markers)
+        );
+        assert!(joints[joint::LEFT_HAND].distance(hand) < 1.0);
+        // The shoulder comes part of the way with the elbow (the field on the joints'
+        // distances in the model's pose, 150 mm apart): closer than 20 of the 30 mm.
+        let e = joints[joint::LEFT_ARM].distance(shoulder);
+        assert!(e < 20.0, "shoulder {e} mm off");
+        assert!(joints[joint::RIGHT_FOOT].distance(Vec3::new(-2000.0, 0.0, 0.0)) < 1e-3);
     }
 
     #[test]

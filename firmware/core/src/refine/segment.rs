@@ -166,11 +166,12 @@ pub struct SegmentMatch {
 
 /// Matches a segment's `template` (its members' template places) to measured `points` by
 /// shape: every triple of members whose three distances the distances of a triple of points
-/// repeat (within `tolerance_mm` plus `tolerance_share` of the distance) seeds a fit; each
+/// repeat (within `tolerance_mm` plus `tolerance_share` of the distance), each point within
+/// `prior_gate_mm` of its member's `predicted` place, seeds a fit; each
 /// other member joins at the nearest free point within `inlier_mm` of its fitted place. The
 /// match with the most members wins, the one nearest the `predicted` places (mean, at most
 /// `prior_gate_mm`) among equals; a fit scaling the template outside `scale_range` is none.
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)] // index loops over parallel tables
 pub fn match_segment(
     template: &[Vec3],
     predicted: &[Vec3],
@@ -186,15 +187,35 @@ pub fn match_segment(
     if m < 3 || n < 3 {
         return None;
     }
+    // The distances once; a seed's point lies within the prior gate of its member's place.
+    let mut point_mm = [[0.0f32; MAX_CANDIDATES]; MAX_CANDIDATES];
+    for p in 0..n {
+        for q in 0..n {
+            point_mm[p][q] = points[p].distance(points[q]);
+        }
+    }
+    let mut template_mm = [[0.0f32; MAX_MEMBERS]; MAX_MEMBERS];
+    let mut near = [[false; MAX_CANDIDATES]; MAX_MEMBERS];
+    for a in 0..m {
+        for b in 0..m {
+            template_mm[a][b] = template[a].distance(template[b]);
+        }
+        for p in 0..n {
+            near[a][p] = points[p].distance(predicted[a]) < prior_gate_mm;
+        }
+    }
     let compatible = |a: usize, b: usize, p: usize, q: usize| {
-        let d = template[a].distance(template[b]);
-        p != q && (points[p].distance(points[q]) - d).abs() < tolerance_mm + tolerance_share * d
+        let d = template_mm[a][b];
+        p != q && near[b][q] && (point_mm[p][q] - d).abs() < tolerance_mm + tolerance_share * d
     };
     let mut best: Option<SegmentMatch> = None;
     for a in 0..m {
         for b in (a + 1)..m {
             for c in (b + 1)..m {
                 for p in 0..n {
+                    if !near[a][p] {
+                        continue;
+                    }
                     for q in 0..n {
                         if !compatible(a, b, p, q) {
                             continue;
