@@ -68,11 +68,19 @@ fn solved_frames_carry_markers_measured_by_two_cameras_unless_refinement_is_off(
         "{two_camera_markers} two-camera markers in {solved} frames"
     );
 
+    // Body segments fitted to measured markers (three or more on one segment).
+    assert!(
+        refined.segments_per_set > 0.5,
+        "{} segments per set",
+        refined.segments_per_set
+    );
+
     let refined_per_frame = two_camera_markers as f64 / solved as f64;
 
     let (plain, solved, two_camera_markers) = run(true);
     assert!(solved >= 10, "{solved} solved frames received");
     assert_eq!(plain.measured_markers_per_set, 0.0);
+    assert_eq!(plain.segments_per_set, 0.0);
     // Without the refinement a two-camera mask comes only from the rare merged cloud point
     // (0.35 % of the points in the datasets).
     let plain_per_frame = two_camera_markers as f64 / solved as f64;

@@ -68,6 +68,11 @@ pub struct Status {
     /// Frame sets the model solved / could not solve (empty cloud or a failed run).
     pub solved_frames: u64,
     pub not_solved_frames: u64,
+    /// Per solved frame set, on average: markers the refinement placed where two cameras'
+    /// rays meet, and body segments it fitted to measured markers (0 without the model or
+    /// with `--no-refine`).
+    pub measured_markers_per_set: f64,
+    pub segments_per_set: f64,
     pub model_failures: u64,
     /// Frame sets dropped between capture and solve because the solver was behind.
     pub dropped_frame_sets: u64,

@@ -256,6 +256,8 @@ struct EmitStats {
     error_frames: u64,
     /// Markers the refinement placed by two cameras' rays, summed over the solved sets.
     measured_markers: u64,
+    /// Body segments the refinement fitted to measured markers, summed over the solved sets.
+    fitted_segments: u64,
     /// Allocations inside one model call: fewest and most seen (with the counting allocator).
     model_allocations_min: u64,
     model_allocations_max: u64,
@@ -286,6 +288,7 @@ impl Default for EmitStats {
             joint_error_mm_sum: 0.0,
             error_frames: 0,
             measured_markers: 0,
+            fitted_segments: 0,
             model_allocations_min: u64::MAX,
             model_allocations_max: 0,
             pool_allocations_min: u64::MAX,
@@ -326,6 +329,9 @@ pub struct RunReport {
     /// Mean number of markers per solved set that the refinement placed by two cameras'
     /// rays (0 with `--no-refine`).
     pub measured_markers_per_set: f64,
+    /// Mean number of body segments per solved set the refinement fitted to measured
+    /// markers (0 with `--no-refine`).
+    pub segments_per_set: f64,
     /// System allocations per model call after warm-up (min, max): zero with the pool.
     pub model_allocations_per_call: (u64, u64),
     /// Allocations per model call served by the model pool after warm-up (min, max).
@@ -741,6 +747,7 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
                 st.solved += 1;
                 st.model_nanos += model_nanos;
                 st.measured_markers += u64::from(solver.last_refine.labelled);
+                st.fitted_segments += u64::from(solver.last_refine.segments);
                 if errors.0.is_finite() && errors.1.is_finite() {
                     st.marker_error_mm_sum += errors.0 as f64;
                     st.joint_error_mm_sum += errors.1 as f64;
@@ -1806,6 +1813,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     recorded_frames: st.recorded_frames,
                     solved_frames: st.solved,
                     not_solved_frames: st.not_solved,
+                    measured_markers_per_set: st.measured_markers as f64
+                        / st.solved.max(1) as f64,
+                    segments_per_set: st.fitted_segments as f64 / st.solved.max(1) as f64,
                     model_failures: st.model_failures,
                     dropped_frame_sets: dropped,
                     state: health.health().as_str().into(),
@@ -1864,6 +1874,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 marker_error_mm: st.marker_error_mm_sum / st.error_frames.max(1) as f64,
                 joint_error_mm: st.joint_error_mm_sum / st.error_frames.max(1) as f64,
                 measured_markers_per_set: st.measured_markers as f64 / st.solved.max(1) as f64,
+                segments_per_set: st.fitted_segments as f64 / st.solved.max(1) as f64,
                 model_allocations_per_call: (
                     if st.model_allocations_min == u64::MAX {
                         0

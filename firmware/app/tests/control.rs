@@ -97,6 +97,10 @@ fn status_recording_errors_and_discovery() {
     assert_eq!(status["cameras"].as_array().unwrap().len(), 4);
     assert_eq!(status["cameras"][0]["state"], "ok");
     assert!(status["latency_ms_p50"].as_f64().unwrap() > 0.0);
+    // The refinement's counts: none with the simulator's truth for a model (no refinement
+    // runs; tests/tests/refine_in_loop.rs counts them with the model).
+    assert_eq!(status["measured_markers_per_set"], 0.0, "{status}");
+    assert_eq!(status["segments_per_set"], 0.0, "{status}");
     let sync = status["sync"].as_str().unwrap();
     assert!(
         sync.contains("camera 0: ") && sync.contains("ppm"),
