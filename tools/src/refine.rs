@@ -71,6 +71,7 @@ pub struct RefineTotals {
     pub ray_tracked: u64,
     pub segments: u64,
     pub segments_matched: u64,
+    pub segments_with_rays: u64,
     pub segment_dropped: u64,
     pub overflowed: u64,
 }
@@ -133,6 +134,7 @@ pub fn refine_predictions(
         totals.ray_tracked += u64::from(s.ray_tracked);
         totals.segments += u64::from(s.segments);
         totals.segments_matched += u64::from(s.segments_matched);
+        totals.segments_with_rays += u64::from(s.segments_with_rays);
         totals.segment_dropped += u64::from(s.segment_dropped);
         totals.triangulated += u64::from(s.triangulated);
         totals.labelled += u64::from(s.labelled);

@@ -41,6 +41,9 @@
 //!    places its other markers and the joints fixed on it ([`SEGMENT_JOINTS`]); a marker
 //!    far off its fitted place loses its label. Ray tracking runs before this step
 //!    (`segment_rays`), so its markers count as measured.
+//!    A segment measured in one or two markers is completed with the single-camera rays
+//!    passing near its other markers' places (`segment_ray_gate_mm`) and fitted when that
+//!    makes three.
 //! 8. **Keep shapes** (`segment_rigidify`): a segment not fitted takes its template fitted
 //!    to where the model and the field put its markers.
 //! 9. **Joints follow** (`segment_joint_field`): joints no fit placed move with the fitted
@@ -129,6 +132,14 @@ pub struct RefineConfig {
     pub segment_joint_field: bool,
     /// `field_shrink` for the joints' field of the labelled markers' displacements.
     pub joint_field_shrink: f32,
+    /// A segment measured in one or two markers takes single-camera rays passing this close
+    /// to its other markers' places in its template fit to the model's, and is fitted when
+    /// that makes three (0: off), mm.
+    pub segment_ray_gate_mm: f32,
+    /// How far such a place may be off along the ray, standard deviation, mm.
+    pub segment_ray_sigma_mm: f32,
+    /// Every marker of a fit with rays lies this close to its fitted place, mm.
+    pub segment_ray_residual_mm: f32,
     /// Segments are matched to the triangulated points by shape before they are fitted: a
     /// match of at least this many markers relabels them (0: off).
     pub segment_match_min: u8,
@@ -164,6 +175,9 @@ impl Default for RefineConfig {
             segment_rigidify: true,
             segment_joint_field: true,
             joint_field_shrink: 1.0,
+            segment_ray_gate_mm: 50.0,
+            segment_ray_sigma_mm: 40.0,
+            segment_ray_residual_mm: 10.0,
             segment_match_min: 4,
             segment_match_tolerance_mm: 8.0,
             segment_match_share: 0.08,
@@ -246,6 +260,8 @@ pub struct RefineStats {
     pub segment_dropped: u16,
     /// Segments matched by shape (their markers relabelled).
     pub segments_matched: u16,
+    /// Segments fitted with single-camera rays completing them.
+    pub segments_with_rays: u16,
     /// Triangulation candidates or points left out for lack of room.
     pub overflowed: u32,
 }
@@ -605,7 +621,7 @@ impl Refiner {
                 }
             }
             if self.config.segment_min_markers > 0 {
-                self.fit_segments(markers, joints, &mut stats);
+                self.fit_segments(cloud, camera_centres_world_mm, markers, joints, &mut stats);
                 labelled = self.label.iter().filter(|l| l.is_some()).count() as u16;
             }
         }
@@ -812,6 +828,8 @@ impl Refiner {
     /// their spreads).
     fn fit_segments(
         &mut self,
+        cloud: &[CloudPoint],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
         markers: &mut [Vec3; MARKER_COUNT],
         joints: &mut [Vec3; JOINT_COUNT],
         stats: &mut RefineStats,
@@ -878,6 +896,25 @@ impl Refiner {
                 }
             }
         }
+        if self.config.segment_ray_gate_mm > 0.0 {
+            for segment in 0..JOINT_COUNT {
+                let Some(prior) = rigid[segment] else {
+                    continue;
+                };
+                if let Some(fit) = self.complete_with_rays(
+                    segment,
+                    &prior,
+                    &measured,
+                    cloud,
+                    camera_centres_world_mm,
+                    markers,
+                ) {
+                    fits[segment] = Some(fit);
+                    rigid[segment] = None;
+                    stats.segments_with_rays += 1;
+                }
+            }
+        }
         for (i, m) in markers.iter_mut().enumerate() {
             if self.label[i].is_some() || self.ray_mask[i] != 0 {
                 continue;
@@ -930,6 +967,94 @@ impl Refiner {
             }
         }
         stats.segments = fits.iter().filter(|f| f.is_some()).count() as u16;
+    }
+
+    /// A segment not fitted but measured in one or two markers: its other markers take the
+    /// unused single-camera rays passing nearest their places in `prior` (within
+    /// `segment_ray_gate_mm`, cheapest first), each placed on its ray between that place
+    /// (`segment_ray_sigma_mm`) and the measured depth; with three or more in all, and
+    /// every one within `segment_residual_mm` of its place in their fit, the fit stands
+    /// (the ray markers keep their places and their cameras, the points are used).
+    fn complete_with_rays(
+        &mut self,
+        segment: usize,
+        prior: &Similarity,
+        measured: &[Option<Vec3>; MARKER_COUNT],
+        cloud: &[CloudPoint],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+        markers: &mut [Vec3; MARKER_COUNT],
+    ) -> Option<Similarity> {
+        let in_segment = |i: usize| MARKER_SEGMENT[i] as usize == segment;
+        if !(0..MARKER_COUNT).any(|i| in_segment(i) && measured[i].is_some()) {
+            return None;
+        }
+        self.pairings.clear();
+        let n = cloud.len().min(self.used.len());
+        for i in (0..MARKER_COUNT).filter(|&i| in_segment(i) && measured[i].is_none()) {
+            let at = prior.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
+            for (k, p) in cloud.iter().enumerate().take(n) {
+                if self.used[k] {
+                    continue;
+                }
+                let Some((_, o, u, _)) = ray_of(p, camera_centres_world_mm) else {
+                    continue;
+                };
+                let rel = at - o;
+                let along = rel.dot(u);
+                let off_ray = (rel - u * along).length();
+                if along > 0.0 && off_ray < self.config.segment_ray_gate_mm {
+                    // Capacity MARKER_COUNT * MAX_TRIANGULATED: past it a pairing is left out.
+                    let _ = self.pairings.push(Pairing {
+                        cost_mm: off_ray,
+                        marker: i as u8,
+                        point: k as u8,
+                    });
+                }
+            }
+        }
+        if self.pairings.is_empty() {
+            return None;
+        }
+        let mut taken = self.used;
+        cheapest_first(&mut self.pairings, &mut [false; MARKER_COUNT], &mut taken);
+        let prior_w = 1.0 / (self.config.segment_ray_sigma_mm * self.config.segment_ray_sigma_mm);
+        let mut on_ray = [None; MARKER_COUNT];
+        for p in &self.pairings {
+            let (i, point) = (p.marker as usize, &cloud[p.point as usize]);
+            let Some((_, o, u, depth)) = ray_of(point, camera_centres_world_mm) else {
+                continue;
+            };
+            let at = prior.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
+            let sigma = self.depth_sigma_mm(depth);
+            let depth_w = 1.0 / (sigma * sigma);
+            let along = ((at - o).dot(u) * prior_w + depth * depth_w) / (prior_w + depth_w);
+            on_ray[i] = Some((o + u * along, p.point, point.camera_mask));
+        }
+        let members = (0..MARKER_COUNT)
+            .filter(|&i| in_segment(i))
+            .filter_map(|i| {
+                measured[i]
+                    .or(on_ray[i].map(|r| r.0))
+                    .map(|at| (Vec3::from(MARKER_TEMPLATE_MM[i]), at))
+            });
+        if members.clone().count() < 3 {
+            return None;
+        }
+        let fit = segment::fit_similarity(members.clone(), self.config.segment_scale)?;
+        if members
+            .into_iter()
+            .any(|(t, at)| fit.apply(t).distance(at) > self.config.segment_ray_residual_mm)
+        {
+            return None;
+        }
+        for (i, r) in on_ray.iter().enumerate() {
+            if let Some((at, k, mask)) = r {
+                markers[i] = *at;
+                self.ray_mask[i] = *mask;
+                self.used[*k as usize] = true;
+            }
+        }
+        Some(fit)
     }
 
     /// Pairs the current markers with the triangulated points, closest first.
@@ -1256,6 +1381,66 @@ mod tests {
         let e = joints[joint::LEFT_ARM].distance(shoulder);
         assert!(e < 20.0, "shoulder {e} mm off");
         assert!(joints[joint::RIGHT_FOOT].distance(Vec3::new(-2000.0, 0.0, 0.0)) < 1e-3);
+    }
+
+    #[test]
+    fn one_measured_marker_and_two_single_camera_rays_fit_a_segment() {
+        // The left foot where its template says; the model put it 25 mm off. Cameras 0 and 1
+        // saw its first marker, camera 0 alone its second and third (depths 4 mm off), no
+        // camera its fourth.
+        let pose = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::Y, -0.7),
+            scale: 1.0,
+            translation: Vec3::new(-150.0, 100.0, 250.0),
+        };
+        let truth: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        let foot: HVec<usize, 8> = (0..MARKER_COUNT)
+            .filter(|&i| MARKER_SEGMENT[i] as usize == joint::LEFT_FOOT)
+            .collect();
+        assert_eq!(foot.len(), 4);
+        let mut cloud: HVec<CloudPoint, 8> = HVec::new();
+        let _ = cloud.push(seen(0, truth[foot[0]], 12.0));
+        let _ = cloud.push(seen(1, truth[foot[0]], -9.0));
+        let _ = cloud.push(seen(0, truth[foot[1]], 4.0));
+        let _ = cloud.push(seen(0, truth[foot[2]], -4.0));
+        let offset = Vec3::new(25.0, 0.0, -10.0);
+        let run = |config: RefineConfig| {
+            let mut markers = truth.map(|m| m + offset);
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            let mut r = Refiner::new(config);
+            let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+            (s, markers, r)
+        };
+        let (s, markers, r) = run(RefineConfig::default());
+        assert_eq!(
+            (s.triangulated, s.labelled, s.segments_with_rays),
+            (1, 1, 1),
+            "{s:?}"
+        );
+        // The two ray markers lie on camera 0's rays (and say so on the wire), the fourth
+        // where the fit puts it: all within a few mm, where the model was 27 mm off.
+        let o = centres()[0].unwrap();
+        for &i in &foot[1..3] {
+            let u = (truth[i] - o).normalize();
+            let rel = markers[i] - o;
+            assert!(
+                (rel - u * rel.dot(u)).length() < 0.1,
+                "marker {i} off its ray"
+            );
+            assert_eq!(r.measured_by(i), Some(1));
+        }
+        for &i in foot.iter() {
+            let e = markers[i].distance(truth[i]);
+            assert!(e < 8.0, "marker {i}: {e} mm");
+        }
+        // Without the rays the segment keeps the model's place, less the field's move.
+        let (s, markers, _) = run(RefineConfig {
+            segment_ray_gate_mm: 0.0,
+            ..RefineConfig::default()
+        });
+        assert_eq!(s.segments_with_rays, 0);
+        assert!(markers[foot[3]].distance(truth[foot[3]]) > 8.0);
     }
 
     #[test]
