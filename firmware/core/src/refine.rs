@@ -109,11 +109,12 @@ pub struct RefineConfig {
     pub ray_track_gate_mm: f32,
     /// How far a tracked marker's motion may be off, standard deviation, mm.
     pub track_sigma_mm: f32,
-    /// A segment with at least this many labelled markers is fitted with its template (0:
-    /// off); its other markers and its joints take their places in the fit.
+    /// A segment with at least this many measured markers (three at least) is fitted with
+    /// its template (0: off, and so are the steps after it); its other markers and its
+    /// joints take their places in the fit.
     pub segment_min_markers: u8,
-    /// A segment fit with a labelled marker farther than this from its template place drops
-    /// that marker's label and is made again without it (once), mm.
+    /// A segment fit with a measured marker farther than this from its template place drops
+    /// that marker (its label, or its ray) and is made again without it (once), mm.
     pub segment_residual_mm: f32,
     /// Joints that stray more than this from their place in a segment's template (RMS on
     /// the training split, [`SEGMENT_JOINTS`]) are not placed by its fit, mm.
@@ -143,7 +144,8 @@ pub struct RefineConfig {
     /// Segments are matched to the triangulated points by shape before they are fitted: a
     /// match of at least this many markers relabels them (0: off).
     pub segment_match_min: u8,
-    /// Two distances agree within this plus `segment_match_share` of the distance, mm.
+    /// Two distances agree within this plus `segment_match_share` (a fraction) of the
+    /// distance, mm.
     pub segment_match_tolerance_mm: f32,
     pub segment_match_share: f32,
     /// A match whose members lie farther than this from where the model put them (mean) is
@@ -218,6 +220,8 @@ impl RefineConfig {
                 self.segment_match_tolerance_mm,
             ),
             ("segment_match_gate_mm", self.segment_match_gate_mm),
+            ("segment_ray_sigma_mm", self.segment_ray_sigma_mm),
+            ("segment_ray_residual_mm", self.segment_ray_residual_mm),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -230,8 +234,15 @@ impl RefineConfig {
         if !(self.field_shrink.is_finite() && self.field_shrink >= 0.0) {
             return Err(RefineConfigError::NotPositive("field_shrink"));
         }
-        if !(self.joint_field_shrink.is_finite() && self.joint_field_shrink >= 0.0) {
-            return Err(RefineConfigError::NotPositive("joint_field_shrink"));
+        let non_negative = [
+            ("joint_field_shrink", self.joint_field_shrink),
+            ("segment_ray_gate_mm", self.segment_ray_gate_mm),
+            ("segment_match_share", self.segment_match_share),
+        ];
+        for (name, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(RefineConfigError::NotPositive(name));
+            }
         }
         if !(self.visibility_weight_mm.is_finite() && self.visibility_weight_mm >= 0.0) {
             return Err(RefineConfigError::NotPositive("visibility_weight_mm"));
@@ -882,8 +893,10 @@ impl Refiner {
                 stats.segment_dropped += 1;
             }
         }
+        // Each unfitted segment's template fitted to where its markers are now: step 8's
+        // places for the rays and step 9's shapes.
         let mut rigid = [None; JOINT_COUNT];
-        if self.config.segment_rigidify {
+        if self.config.segment_rigidify || self.config.segment_ray_gate_mm > 0.0 {
             for (segment, slot) in rigid.iter_mut().enumerate() {
                 if fits[segment].is_some() {
                     continue;
@@ -920,7 +933,8 @@ impl Refiner {
                 continue;
             }
             let segment = MARKER_SEGMENT[i] as usize;
-            if let Some(fit) = fits[segment].or(rigid[segment]) {
+            let shape = rigid[segment].filter(|_| self.config.segment_rigidify);
+            if let Some(fit) = fits[segment].or(shape) {
                 *m = fit.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
             }
         }
@@ -1595,6 +1609,31 @@ mod tests {
             c.validate(),
             Err(RefineConfigError::NotPositive("label_gate_mm"))
         );
+        for (c, name) in [
+            (
+                RefineConfig {
+                    segment_match_share: -0.1,
+                    ..RefineConfig::default()
+                },
+                "segment_match_share",
+            ),
+            (
+                RefineConfig {
+                    segment_ray_sigma_mm: 0.0,
+                    ..RefineConfig::default()
+                },
+                "segment_ray_sigma_mm",
+            ),
+            (
+                RefineConfig {
+                    segment_ray_gate_mm: f32::NAN,
+                    ..RefineConfig::default()
+                },
+                "segment_ray_gate_mm",
+            ),
+        ] {
+            assert_eq!(c.validate(), Err(RefineConfigError::NotPositive(name)));
+        }
         assert!(RefineConfig::default().validate().is_ok());
     }
 }
