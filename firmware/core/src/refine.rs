@@ -48,6 +48,8 @@
 //!    to where the model and the field put its markers.
 //! 9. **Joints follow** (`segment_joint_field`): joints no fit placed move with the fitted
 //!    joints.
+//! 10. **Again** (`segment_passes`): the markers still unlabelled are paired with the
+//!     points left, near their places now, and steps 7-9 run again.
 //!
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
@@ -151,6 +153,11 @@ pub struct RefineConfig {
     /// A match whose members lie farther than this from where the model put them (mean) is
     /// none; points this near a member's place are its candidates, mm.
     pub segment_match_gate_mm: f32,
+    /// Passes of labelling and segment fitting (1: one); each pass after the first keeps
+    /// the labels, pairs the unlabelled markers with the points left within
+    /// `segment_pass_gate_mm` of their places, and fits the segments again.
+    pub segment_passes: u8,
+    pub segment_pass_gate_mm: f32,
 }
 
 impl Default for RefineConfig {
@@ -184,6 +191,8 @@ impl Default for RefineConfig {
             segment_match_tolerance_mm: 8.0,
             segment_match_share: 0.08,
             segment_match_gate_mm: 150.0,
+            segment_passes: 2,
+            segment_pass_gate_mm: 80.0,
         }
     }
 }
@@ -222,6 +231,7 @@ impl RefineConfig {
             ("segment_match_gate_mm", self.segment_match_gate_mm),
             ("segment_ray_sigma_mm", self.segment_ray_sigma_mm),
             ("segment_ray_residual_mm", self.segment_ray_residual_mm),
+            ("segment_pass_gate_mm", self.segment_pass_gate_mm),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -605,7 +615,7 @@ impl Refiner {
                 break;
             }
             let previous = self.label;
-            let now = self.label_round(markers);
+            let now = self.label_round(markers, self.config.label_gate_mm);
             if now == 0 {
                 // Keep the last round that labelled something (its markers are in place).
                 self.label = previous;
@@ -634,6 +644,25 @@ impl Refiner {
             if self.config.segment_min_markers > 0 {
                 self.fit_segments(cloud, camera_centres_world_mm, markers, joints, &mut stats);
                 labelled = self.label.iter().filter(|l| l.is_some()).count() as u16;
+                // Further passes: the labels so far kept, the markers left unlabelled paired
+                // with the points left (within `segment_pass_gate_mm` of their places now),
+                // and the segments fitted again.
+                for _pass in 1..self.config.segment_passes {
+                    for i in 0..MARKER_COUNT {
+                        self.fixed[i] |= self.label[i].is_some();
+                    }
+                    let now = self.label_round(markers, self.config.segment_pass_gate_mm);
+                    if now <= labelled {
+                        break;
+                    }
+                    for (m, l) in markers.iter_mut().zip(self.label) {
+                        if let Some(k) = l {
+                            *m = self.triangulated[k as usize].position_world_mm;
+                        }
+                    }
+                    self.fit_segments(cloud, camera_centres_world_mm, markers, joints, &mut stats);
+                    labelled = self.label.iter().filter(|l| l.is_some()).count() as u16;
+                }
             }
         }
         stats.labelled = labelled;
@@ -1072,7 +1101,7 @@ impl Refiner {
     }
 
     /// Pairs the current markers with the triangulated points, closest first.
-    fn label_round(&mut self, current: &[Vec3; MARKER_COUNT]) -> u16 {
+    fn label_round(&mut self, current: &[Vec3; MARKER_COUNT], gate_mm: f32) -> u16 {
         self.pairings.clear();
         let mut point_taken = [false; MAX_TRIANGULATED];
         for i in 0..MARKER_COUNT {
@@ -1081,7 +1110,7 @@ impl Refiner {
                 _ => self.label[i] = None,
             }
         }
-        let gate2 = self.config.label_gate_mm * self.config.label_gate_mm;
+        let gate2 = gate_mm * gate_mm;
         for (i, m) in current.iter().enumerate() {
             if self.fixed[i] {
                 continue;
@@ -1455,6 +1484,55 @@ mod tests {
         });
         assert_eq!(s.segments_with_rays, 0);
         assert!(markers[foot[3]].distance(truth[foot[3]]) > 8.0);
+    }
+
+    #[test]
+    fn a_second_pass_labels_a_marker_the_model_put_beyond_the_label_gate() {
+        // Five of the left forearm's markers measured; the model put four of them 30 mm off
+        // and the fifth 200 mm off (past the 120 mm label gate). The shape match is off, so
+        // only the fit of the four, then a second labelling near the fitted places, finds
+        // the fifth its point.
+        let pose = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::new(1.0, 0.2, 0.0).normalize(), 0.6),
+            scale: 1.0,
+            translation: Vec3::new(-300.0, 1100.0, 0.0),
+        };
+        // The other segments' markers far away (their templates share the arm's origin).
+        let truth: [Vec3; MARKER_COUNT] = core::array::from_fn(|i| {
+            let far = if MARKER_SEGMENT[i] as usize == joint::LEFT_FORE_ARM {
+                Vec3::ZERO
+            } else {
+                Vec3::new(0.0, 0.0, 3000.0)
+            };
+            pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])) + far
+        });
+        let arm: HVec<usize, 8> = (0..MARKER_COUNT)
+            .filter(|&i| MARKER_SEGMENT[i] as usize == joint::LEFT_FORE_ARM)
+            .collect();
+        let mut cloud: HVec<CloudPoint, 16> = HVec::new();
+        for (n, &i) in arm.iter().take(5).enumerate() {
+            let _ = cloud.push(seen(0, truth[i], 6.0 - n as f32));
+            let _ = cloud.push(seen(1, truth[i], n as f32 - 4.0));
+        }
+        let fifth = arm[4];
+        let run = |passes: u8| {
+            let mut markers = truth.map(|m| m + Vec3::new(0.0, 30.0, 0.0));
+            markers[fifth] = truth[fifth] + Vec3::new(0.0, 0.0, 200.0);
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            let mut r = Refiner::new(RefineConfig {
+                segment_match_min: 0,
+                segment_passes: passes,
+                ..RefineConfig::default()
+            });
+            let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+            (s, markers[fifth], r.label_of(fifth).is_some())
+        };
+        let (s, at, labelled) = run(2);
+        assert_eq!((s.triangulated, s.labelled), (5, 5), "{s:?}");
+        assert!(labelled && at.distance(truth[fifth]) < 0.5);
+        let (s, _, labelled) = run(1);
+        assert_eq!(s.labelled, 4, "{s:?}");
+        assert!(!labelled);
     }
 
     #[test]
