@@ -51,6 +51,9 @@
 //! 10. **Again** (`segment_passes`): the markers still unlabelled are paired with the
 //!     points left, near their places now, and steps 7-9 run again.
 //!
+//! With `segment_hold`, a segment fitted in the last frame set and not now, but measured in
+//! some markers, takes the last fit's turn moved onto them in step 8 (and 7's rays).
+//!
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
 //! and allocates nothing.
@@ -158,6 +161,10 @@ pub struct RefineConfig {
     /// `segment_pass_gate_mm` of their places, and fits the segments again.
     pub segment_passes: u8,
     pub segment_pass_gate_mm: f32,
+    /// A segment fitted in the last frame set (that this one follows) and not now, but
+    /// measured in some markers, takes that fit's turn and scale moved onto them for its
+    /// other markers' places (steps 8-9), instead of the template fitted to the model's.
+    pub segment_hold: bool,
 }
 
 impl Default for RefineConfig {
@@ -193,6 +200,7 @@ impl Default for RefineConfig {
             segment_match_gate_mm: 150.0,
             segment_passes: 2,
             segment_pass_gate_mm: 80.0,
+            segment_hold: true,
         }
     }
 }
@@ -325,6 +333,9 @@ pub struct Refiner {
     fixed: [bool; MARKER_COUNT],
     /// Per marker: the camera mask of the single-camera point it was placed on by tracking.
     ray_mask: [u8; MARKER_COUNT],
+    /// Per segment: its fit in this frame set and in the last one.
+    this_fit: [Option<Similarity>; JOINT_COUNT],
+    last_fit: [Option<Similarity>; JOINT_COUNT],
     /// The last two refined frame sets' markers and which of them were measured.
     last: [Vec3; MARKER_COUNT],
     last_measured: [bool; MARKER_COUNT],
@@ -439,6 +450,8 @@ impl Refiner {
             yaw_bin: [None; MAX_CAMERAS],
             fixed: [false; MARKER_COUNT],
             ray_mask: [0; MARKER_COUNT],
+            this_fit: [None; JOINT_COUNT],
+            last_fit: [None; JOINT_COUNT],
             last: [Vec3::ZERO; MARKER_COUNT],
             last_measured: [false; MARKER_COUNT],
             before: [Vec3::ZERO; MARKER_COUNT],
@@ -450,6 +463,7 @@ impl Refiner {
     pub fn forget(&mut self) {
         self.last_measured = [false; MARKER_COUNT];
         self.before_measured = [false; MARKER_COUNT];
+        self.last_fit = [None; JOINT_COUNT];
     }
 
     /// The cameras that measured marker `i` in the last call: the two whose rays met at it,
@@ -670,6 +684,8 @@ impl Refiner {
             stats.ray_tracked =
                 self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
         }
+        self.last_fit = self.this_fit;
+        self.this_fit = [None; JOINT_COUNT];
         self.before = self.last;
         self.before_measured = self.last_measured;
         self.last = *markers;
@@ -877,7 +893,7 @@ impl Refiner {
         let min = self.config.segment_min_markers as usize;
         // Where each marker was measured: its triangulated point, or (`segment_rays`) where
         // ray tracking put it on one camera's ray.
-        let measured: [Option<Vec3>; MARKER_COUNT] =
+        let mut measured: [Option<Vec3>; MARKER_COUNT] =
             core::array::from_fn(|i| match self.label[i] {
                 Some(t) => Some(self.triangulated[t as usize].position_world_mm),
                 None if self.config.segment_rays && self.ray_mask[i] != 0 => Some(markers[i]),
@@ -919,6 +935,7 @@ impl Refiner {
                 self.label[i] = None;
                 self.fixed[i] = false;
                 self.ray_mask[i] = 0;
+                measured[i] = None;
                 stats.segment_dropped += 1;
             }
         }
@@ -935,6 +952,26 @@ impl Refiner {
                     .map(|i| (Vec3::from(MARKER_TEMPLATE_MM[i]), markers[i]));
                 if members.clone().count() >= 3 {
                     *slot = segment::fit_similarity(members, self.config.segment_scale);
+                }
+                // Fitted in the last frame set and measured in some markers now: that fit's
+                // turn and scale, moved onto the measured markers.
+                if let (true, Some(last)) = (self.config.segment_hold, self.last_fit[segment]) {
+                    let mut n = 0.0;
+                    let mut offset = Vec3::ZERO;
+                    for i in 0..MARKER_COUNT {
+                        if let (true, Some(at)) =
+                            (MARKER_SEGMENT[i] as usize == segment, measured[i])
+                        {
+                            offset += at - last.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
+                            n += 1.0;
+                        }
+                    }
+                    if n > 0.0 {
+                        *slot = Some(Similarity {
+                            translation: last.translation + offset / n,
+                            ..last
+                        });
+                    }
                 }
             }
         }
@@ -1010,6 +1047,7 @@ impl Refiner {
             }
         }
         stats.segments = fits.iter().filter(|f| f.is_some()).count() as u16;
+        self.this_fit = fits;
     }
 
     /// A segment not fitted but measured in one or two markers: its other markers take the
@@ -1533,6 +1571,68 @@ mod tests {
         let (s, _, labelled) = run(1);
         assert_eq!(s.labelled, 4, "{s:?}");
         assert!(!labelled);
+    }
+
+    #[test]
+    fn a_segment_fitted_in_the_last_set_keeps_its_turn_where_one_marker_is_measured() {
+        let segment_truth = |pose: &Similarity| -> [Vec3; MARKER_COUNT] {
+            core::array::from_fn(|i| {
+                let far = if MARKER_SEGMENT[i] as usize == joint::LEFT_FORE_ARM {
+                    Vec3::ZERO
+                } else {
+                    Vec3::new(0.0, 0.0, 3000.0)
+                };
+                pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])) + far
+            })
+        };
+        let first = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::Z, 0.5),
+            scale: 1.0,
+            translation: Vec3::new(100.0, 1200.0, 0.0),
+        };
+        // The next set: the forearm moved 20 mm, not turned.
+        let second = Similarity {
+            translation: first.translation + Vec3::new(20.0, 0.0, 0.0),
+            ..first
+        };
+        let (a, b) = (segment_truth(&first), segment_truth(&second));
+        let arm: HVec<usize, 8> = (0..MARKER_COUNT)
+            .filter(|&i| MARKER_SEGMENT[i] as usize == joint::LEFT_FORE_ARM)
+            .collect();
+        let mut cloud_a: HVec<CloudPoint, 16> = HVec::new();
+        for (n, &i) in arm.iter().take(4).enumerate() {
+            let _ = cloud_a.push(seen(0, a[i], 5.0 - n as f32));
+            let _ = cloud_a.push(seen(1, a[i], n as f32 - 3.0));
+        }
+        // In the second set only the first marker is measured, and the model turned the
+        // forearm 0.4 rad about it.
+        let mut cloud_b: HVec<CloudPoint, 4> = HVec::new();
+        let _ = cloud_b.push(seen(0, b[arm[0]], 4.0));
+        let _ = cloud_b.push(seen(1, b[arm[0]], -2.0));
+        let turn = glam::Quat::from_axis_angle(Vec3::Y, 0.4);
+        let model_b: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| b[arm[0]] + turn * (b[i] - b[arm[0]]));
+        let worst_unmeasured = |hold: bool| {
+            let mut r = Refiner::new(RefineConfig {
+                segment_hold: hold,
+                ..RefineConfig::default()
+            });
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            let mut markers = a.map(|m| m + Vec3::new(0.0, 20.0, 0.0));
+            let s = r.refine(&cloud_a, &centres(), &mut markers, &mut joints, false);
+            assert_eq!(s.segments, 1, "{s:?}");
+            let mut markers = model_b;
+            let s = r.refine(&cloud_b, &centres(), &mut markers, &mut joints, true);
+            assert_eq!((s.labelled, s.segments), (1, 0), "{s:?}");
+            arm[1..]
+                .iter()
+                .map(|&i| markers[i].distance(b[i]))
+                .fold(0.0f32, f32::max)
+        };
+        let held = worst_unmeasured(true);
+        assert!(held < 1.0, "{held} mm");
+        // Without it the model's turned shape stands.
+        assert!(worst_unmeasured(false) > 10.0);
     }
 
     #[test]
