@@ -1027,13 +1027,14 @@ impl Refiner {
             let inv = 1.0 / (2.0 * self.config.field_scale_mm * self.config.field_scale_mm);
             let moved = *joints;
             for (j, joint) in joints.iter_mut().enumerate() {
-                if weight[j] > 0.0 {
+                // A joint the model left unknown stays so, and lends no displacement.
+                if weight[j] > 0.0 || !before[j].is_finite() {
                     continue;
                 }
                 let mut sum = Vec3::ZERO;
                 let mut wsum = 0.0;
                 for k in 0..JOINT_COUNT {
-                    if weight[k] == 0.0 {
+                    if weight[k] == 0.0 || !before[k].is_finite() {
                         continue;
                     }
                     let d2 = before[j].distance_squared(before[k]);
@@ -1436,8 +1437,13 @@ mod tests {
         joints[joint::LEFT_HAND] = hand + off;
         joints[joint::LEFT_ARM] = shoulder + off;
         joints[joint::RIGHT_FOOT] = Vec3::new(-2000.0, 0.0, 0.0);
+        // A joint the model left unknown: the fit places it, and it moves no other (its
+        // displacement is unknown). One no fit places stays unknown.
+        joints[joint::LEFT_HAND] = Vec3::NAN;
+        joints[joint::HEAD] = Vec3::NAN;
         let mut r = Refiner::new(RefineConfig::default());
         r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+        assert!(joints[joint::HEAD].is_nan());
         let shape_error = |m: &[Vec3; MARKER_COUNT]| {
             let mut worst = 0.0f32;
             for &a in &foot {
