@@ -3,57 +3,6 @@
 
 use glam::{DMat3, DQuat, DVec3};
 
-/// Eigen-decomposition of a symmetric 4x4 matrix by Jacobi rotations: (values, vectors as
-/// columns).
-fn jacobi4(mut a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
-    let mut v = [[0.0; 4]; 4];
-    for (i, row) in v.iter_mut().enumerate() {
-        row[i] = 1.0;
-    }
-    for _ in 0..64 {
-        let mut off = 0.0;
-        for (i, row) in a.iter().enumerate() {
-            for (j, x) in row.iter().enumerate() {
-                if i != j {
-                    off += x * x;
-                }
-            }
-        }
-        if off < 1e-22 {
-            break;
-        }
-        for p in 0..4 {
-            for q in p + 1..4 {
-                if a[p][q].abs() < 1e-300 {
-                    continue;
-                }
-                let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let t = if theta == 0.0 { 1.0 } else { t };
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
-                for row in a.iter_mut() {
-                    let (akp, akq) = (row[p], row[q]);
-                    row[p] = c * akp - s * akq;
-                    row[q] = s * akp + c * akq;
-                }
-                let (row_p, row_q) = (a[p], a[q]);
-                for k in 0..4 {
-                    a[p][k] = c * row_p[k] - s * row_q[k];
-                    a[q][k] = s * row_p[k] + c * row_q[k];
-                }
-                for row in v.iter_mut() {
-                    let vp = row[p];
-                    let vq = row[q];
-                    row[p] = c * vp - s * vq;
-                    row[q] = s * vp + c * vq;
-                }
-            }
-        }
-    }
-    ([a[0][0], a[1][1], a[2][2], a[3][3]], v)
-}
-
 /// The rigid transform (rotation, translation) minimizing sum |R a + t - b|^2.
 pub fn kabsch(a: &[DVec3], b: &[DVec3]) -> Option<(DQuat, DVec3)> {
     if a.len() != b.len() || a.len() < 3 {
@@ -72,19 +21,8 @@ pub fn kabsch(a: &[DVec3], b: &[DVec3]) -> Option<(DQuat, DVec3)> {
             }
         }
     }
-    let (sxx, sxy, sxz) = (s[0][0], s[0][1], s[0][2]);
-    let (syx, syy, syz) = (s[1][0], s[1][1], s[1][2]);
-    let (szx, szy, szz) = (s[2][0], s[2][1], s[2][2]);
-    let m = [
-        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
-        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
-        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
-        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
-    ];
-    let (values, vectors) = jacobi4(m);
-    let k = (0..4).max_by(|x, y| values[*x].total_cmp(&values[*y]))?;
-    let q =
-        DQuat::from_xyzw(vectors[1][k], vectors[2][k], vectors[3][k], vectors[0][k]).normalize();
+    let [w, x, y, z] = democap_core::math::horn_rotation(s);
+    let q = DQuat::from_xyzw(x, y, z, w).normalize();
     if !q.is_finite() {
         return None;
     }

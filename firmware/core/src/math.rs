@@ -1,6 +1,78 @@
 //! Scalar maths that works without `std` (through `libm`), so the core gives the same
 //! numbers on the box, on a bare target and in tests.
 
+/// Eigen-decomposition of a symmetric 4x4 matrix by cyclic Jacobi rotations: (values,
+/// vectors as columns).
+pub fn symmetric_eigen4(mut a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
+    let mut v = [[0.0; 4]; 4];
+    for (i, row) in v.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    for _ in 0..64 {
+        let mut off = 0.0;
+        for (i, row) in a.iter().enumerate() {
+            for (j, x) in row.iter().enumerate() {
+                if i != j {
+                    off += x * x;
+                }
+            }
+        }
+        if off < 1e-22 {
+            break;
+        }
+        for p in 0..4 {
+            for q in p + 1..4 {
+                if a[p][q].abs() < 1e-300 {
+                    continue;
+                }
+                let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+                let t = theta.signum() / (theta.abs() + libm::sqrt(theta * theta + 1.0));
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / libm::sqrt(t * t + 1.0);
+                let s = t * c;
+                for row in a.iter_mut() {
+                    let (akp, akq) = (row[p], row[q]);
+                    row[p] = c * akp - s * akq;
+                    row[q] = s * akp + c * akq;
+                }
+                let (row_p, row_q) = (a[p], a[q]);
+                for (k, (rp, rq)) in row_p.into_iter().zip(row_q).enumerate() {
+                    a[p][k] = c * rp - s * rq;
+                    a[q][k] = s * rp + c * rq;
+                }
+                for row in v.iter_mut() {
+                    let (vp, vq) = (row[p], row[q]);
+                    row[p] = c * vp - s * vq;
+                    row[q] = s * vp + c * vq;
+                }
+            }
+        }
+    }
+    ([a[0][0], a[1][1], a[2][2], a[3][3]], v)
+}
+
+/// Horn's closed form: the rotation (unit quaternion `[w, x, y, z]`, not normalized) that
+/// best maps centred points `a_k` onto centred points `b_k`, from their cross-covariance
+/// `s[i][j] = sum a_k[i] b_k[j]`: the eigenvector of the largest eigenvalue of Horn's
+/// symmetric 4x4 matrix.
+pub fn horn_rotation(s: [[f64; 3]; 3]) -> [f64; 4] {
+    let [[sxx, sxy, sxz], [syx, syy, syz], [szx, szy, szz]] = s;
+    let m = [
+        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+    ];
+    let (values, vectors) = symmetric_eigen4(m);
+    let mut k = 0;
+    for i in 1..4 {
+        if values[i] > values[k] {
+            k = i;
+        }
+    }
+    [vectors[0][k], vectors[1][k], vectors[2][k], vectors[3][k]]
+}
+
 /// Square root.
 #[inline]
 pub fn sqrt(x: f32) -> f32 {

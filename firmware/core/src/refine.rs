@@ -755,52 +755,80 @@ impl Refiner {
                 continue;
             }
             let Some(e) = self.expected(i) else { continue };
-            for (k, p) in cloud.iter().enumerate().take(n) {
-                if self.used[k] {
-                    continue;
-                }
-                let Some((_, o, u, _)) = ray_of(p, camera_centres_world_mm) else {
-                    continue;
-                };
-                let rel = e - o;
-                let along = rel.dot(u);
-                let off_ray = (rel - u * along).length();
-                if along > 0.0
-                    && off_ray < self.config.ray_track_gate_mm
-                    && self
-                        .pairings
-                        .push(Pairing {
-                            cost_mm: off_ray,
-                            marker: i as u8,
-                            point: k as u8,
-                        })
-                        .is_err()
-                {
-                    stats.overflowed += 1;
-                }
-            }
+            stats.overflowed += self.push_ray_pairings(
+                i,
+                e,
+                self.config.ray_track_gate_mm,
+                &cloud[..n],
+                camera_centres_world_mm,
+            );
         }
         cheapest_first(
             &mut self.pairings,
             &mut [false; MARKER_COUNT],
             &mut [false; crate::fuse::MAX_CLOUD_POINTS],
         );
-        let prior_w = 1.0 / (self.config.track_sigma_mm * self.config.track_sigma_mm);
         for p in &self.pairings {
             let (i, point) = (p.marker as usize, cloud[p.point as usize]);
             // Both were there when the pairing was made.
-            let (Some(e), Some((_, o, u, measured))) =
-                (self.expected(i), ray_of(&point, camera_centres_world_mm))
+            let (Some(e), Some(ray)) = (self.expected(i), ray_of(&point, camera_centres_world_mm))
             else {
                 continue;
             };
-            let sigma = self.depth_sigma_mm(measured);
-            let depth_w = 1.0 / (sigma * sigma);
-            let along = ((e - o).dot(u) * prior_w + measured * depth_w) / (prior_w + depth_w);
-            markers[i] = o + u * along;
+            markers[i] = self.on_ray(ray, e, self.config.track_sigma_mm);
             self.ray_mask[i] = point.camera_mask;
         }
         self.ray_mask.iter().filter(|m| **m != 0).count() as u16
+    }
+
+    /// Pairs marker `i` with each unused single-camera point of `cloud` whose ray passes in
+    /// front of its camera within `gate_mm` of `place`, its cost the distance off the ray;
+    /// returns how many were left out for room.
+    fn push_ray_pairings(
+        &mut self,
+        i: usize,
+        place: Vec3,
+        gate_mm: f32,
+        cloud: &[CloudPoint],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+    ) -> u32 {
+        let mut left_out = 0;
+        for (k, p) in cloud.iter().enumerate() {
+            if self.used[k] {
+                continue;
+            }
+            let Some((_, o, u, _)) = ray_of(p, camera_centres_world_mm) else {
+                continue;
+            };
+            let rel = place - o;
+            let along = rel.dot(u);
+            let off_ray = (rel - u * along).length();
+            if along > 0.0
+                && off_ray < gate_mm
+                && self
+                    .pairings
+                    .push(Pairing {
+                        cost_mm: off_ray,
+                        marker: i as u8,
+                        point: k as u8,
+                    })
+                    .is_err()
+            {
+                left_out += 1;
+            }
+        }
+        left_out
+    }
+
+    /// The point of a single-camera `ray` (from [`ray_of`]) for a marker expected at
+    /// `place`: across the ray where the ray is, along it the measured distance and the
+    /// place's, weighed by the depth error and `sigma_mm`.
+    fn on_ray(&self, ray: (usize, Vec3, Vec3, f32), place: Vec3, sigma_mm: f32) -> Vec3 {
+        let (_, o, u, measured) = ray;
+        let prior_w = 1.0 / (sigma_mm * sigma_mm);
+        let sigma = self.depth_sigma_mm(measured);
+        let depth_w = 1.0 / (sigma * sigma);
+        o + u * (((place - o).dot(u) * prior_w + measured * depth_w) / (prior_w + depth_w))
     }
 
     /// Each segment matched by shape to the triangulated points near its markers: a match of
@@ -1074,43 +1102,29 @@ impl Refiner {
         let n = cloud.len().min(self.used.len());
         for i in (0..MARKER_COUNT).filter(|&i| in_segment(i) && measured[i].is_none()) {
             let at = prior.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
-            for (k, p) in cloud.iter().enumerate().take(n) {
-                if self.used[k] {
-                    continue;
-                }
-                let Some((_, o, u, _)) = ray_of(p, camera_centres_world_mm) else {
-                    continue;
-                };
-                let rel = at - o;
-                let along = rel.dot(u);
-                let off_ray = (rel - u * along).length();
-                if along > 0.0 && off_ray < self.config.segment_ray_gate_mm {
-                    // Capacity MARKER_COUNT * MAX_TRIANGULATED: past it a pairing is left out.
-                    let _ = self.pairings.push(Pairing {
-                        cost_mm: off_ray,
-                        marker: i as u8,
-                        point: k as u8,
-                    });
-                }
-            }
+            // Past the pairings' room (MARKER_COUNT * MAX_TRIANGULATED) one is left out.
+            let _ = self.push_ray_pairings(
+                i,
+                at,
+                self.config.segment_ray_gate_mm,
+                &cloud[..n],
+                camera_centres_world_mm,
+            );
         }
         if self.pairings.is_empty() {
             return None;
         }
         let mut taken = self.used;
         cheapest_first(&mut self.pairings, &mut [false; MARKER_COUNT], &mut taken);
-        let prior_w = 1.0 / (self.config.segment_ray_sigma_mm * self.config.segment_ray_sigma_mm);
         let mut on_ray = [None; MARKER_COUNT];
         for p in &self.pairings {
             let (i, point) = (p.marker as usize, &cloud[p.point as usize]);
-            let Some((_, o, u, depth)) = ray_of(point, camera_centres_world_mm) else {
+            let Some(ray) = ray_of(point, camera_centres_world_mm) else {
                 continue;
             };
             let at = prior.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
-            let sigma = self.depth_sigma_mm(depth);
-            let depth_w = 1.0 / (sigma * sigma);
-            let along = ((at - o).dot(u) * prior_w + depth * depth_w) / (prior_w + depth_w);
-            on_ray[i] = Some((o + u * along, p.point, point.camera_mask));
+            let placed = self.on_ray(ray, at, self.config.segment_ray_sigma_mm);
+            on_ray[i] = Some((placed, p.point, point.camera_mask));
         }
         let members = (0..MARKER_COUNT)
             .filter(|&i| in_segment(i))

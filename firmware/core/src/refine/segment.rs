@@ -1,7 +1,6 @@
 //! Rigid segments: the similarity (rotation, scale, translation) that best maps a body
-//! segment's template onto the markers measured on it (Horn's quaternion method: the
-//! rotation is the eigenvector of the largest eigenvalue of a symmetric 4 x 4 matrix, found
-//! by Jacobi rotations). A simulated or real marker sits on its bone at a fixed offset, so
+//! segment's template onto the markers measured on it (Horn's quaternion method,
+//! [`crate::math::horn_rotation`], which the calibration's rigid registration uses too). A simulated or real marker sits on its bone at a fixed offset, so
 //! three or more measured markers of one segment place its joints and its other markers.
 
 use glam::{Quat, Vec3};
@@ -29,58 +28,6 @@ impl Similarity {
     pub fn apply(&self, p: Vec3) -> Vec3 {
         self.rotation * (p * self.scale) + self.translation
     }
-}
-
-/// The eigenvector of the largest eigenvalue of the symmetric `m` (cyclic Jacobi).
-fn largest_eigenvector(mut m: [[f64; 4]; 4]) -> [f64; 4] {
-    let mut v = [[0.0f64; 4]; 4];
-    for (i, row) in v.iter_mut().enumerate() {
-        row[i] = 1.0;
-    }
-    for _sweep in 0..24 {
-        let mut off = 0.0;
-        for (p, row) in m.iter().enumerate() {
-            for q in row.iter().skip(p + 1) {
-                off += q * q;
-            }
-        }
-        if off < 1e-24 {
-            break;
-        }
-        for p in 0..4 {
-            for q in (p + 1)..4 {
-                if m[p][q].abs() < 1e-300 {
-                    continue;
-                }
-                let theta = (m[q][q] - m[p][p]) / (2.0 * m[p][q]);
-                let t = theta.signum() / (theta.abs() + libm::sqrt(theta * theta + 1.0));
-                let c = 1.0 / libm::sqrt(t * t + 1.0);
-                let s = t * c;
-                for row in m.iter_mut() {
-                    let (a, b) = (row[p], row[q]);
-                    row[p] = c * a - s * b;
-                    row[q] = s * a + c * b;
-                }
-                let (row_p, row_q) = (m[p], m[q]);
-                for (k, (a, b)) in row_p.into_iter().zip(row_q).enumerate() {
-                    m[p][k] = c * a - s * b;
-                    m[q][k] = s * a + c * b;
-                }
-                for row in v.iter_mut() {
-                    let (a, b) = (row[p], row[q]);
-                    row[p] = c * a - s * b;
-                    row[q] = s * a + c * b;
-                }
-            }
-        }
-    }
-    let mut best = 0;
-    for i in 1..4 {
-        if m[i][i] > m[best][best] {
-            best = i;
-        }
-    }
-    [v[0][best], v[1][best], v[2][best], v[3][best]]
 }
 
 /// The similarity minimizing `sum |fit(template[k]) - measured[k]|^2` over the pairs given
@@ -117,14 +64,7 @@ pub fn fit_similarity(
     if spread_a < 1e-6 {
         return None;
     }
-    let [[sxx, sxy, sxz], [syx, syy, syz], [szx, szy, szz]] = s;
-    let m = [
-        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
-        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
-        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
-        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
-    ];
-    let [w, x, y, z] = largest_eigenvector(m);
+    let [w, x, y, z] = crate::math::horn_rotation(s);
     let rotation = Quat::from_xyzw(x as f32, y as f32, z as f32, w as f32).normalize();
     if !rotation.is_finite() {
         return None;
