@@ -1688,10 +1688,11 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 let emitted_now = st.emitted - last_emitted;
                 let model_line = if solve_thread.is_some() {
                     format!(
-                        " processing p50={proc_p50:.2}ms p99={proc_p99:.2}ms out={:.1}/s model={:.2}ms measured={:.1} err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
+                        " processing p50={proc_p50:.2}ms p99={proc_p99:.2}ms out={:.1}/s model={:.2}ms measured={:.1} segments={:.1} err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
                         emitted_now as f64 / span,
                         st.model_nanos as f64 / st.solved.max(1) as f64 / 1e6,
                         st.measured_markers as f64 / st.solved.max(1) as f64,
+                        st.fitted_segments as f64 / st.solved.max(1) as f64,
                         st.marker_error_mm_sum / st.error_frames.max(1) as f64,
                         st.joint_error_mm_sum / st.error_frames.max(1) as f64,
                         st.not_solved,
