@@ -311,6 +311,11 @@ impl EmitStats {
         self.max_nanos = self.max_nanos.max(nanos);
         self.processing_max_nanos = self.processing_max_nanos.max(processing_nanos);
     }
+
+    /// A sum over the solved frame sets, per solved set (0 before the first).
+    fn per_solved(&self, sum: u64) -> f64 {
+        sum as f64 / self.solved.max(1) as f64
+    }
 }
 
 /// What a finished run did (for tests and the exit message).
@@ -1690,9 +1695,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     format!(
                         " processing p50={proc_p50:.2}ms p99={proc_p99:.2}ms out={:.1}/s model={:.2}ms measured={:.1} segments={:.1} err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
                         emitted_now as f64 / span,
-                        st.model_nanos as f64 / st.solved.max(1) as f64 / 1e6,
-                        st.measured_markers as f64 / st.solved.max(1) as f64,
-                        st.fitted_segments as f64 / st.solved.max(1) as f64,
+                        st.per_solved(st.model_nanos) / 1e6,
+                        st.per_solved(st.measured_markers),
+                        st.per_solved(st.fitted_segments),
                         st.marker_error_mm_sum / st.error_frames.max(1) as f64,
                         st.joint_error_mm_sum / st.error_frames.max(1) as f64,
                         st.not_solved,
@@ -1814,9 +1819,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     recorded_frames: st.recorded_frames,
                     solved_frames: st.solved,
                     not_solved_frames: st.not_solved,
-                    measured_markers_per_set: st.measured_markers as f64
-                        / st.solved.max(1) as f64,
-                    segments_per_set: st.fitted_segments as f64 / st.solved.max(1) as f64,
+                    measured_markers_per_set: st.per_solved(st.measured_markers),
+                    segments_per_set: st.per_solved(st.fitted_segments),
                     model_failures: st.model_failures,
                     dropped_frame_sets: dropped,
                     state: health.health().as_str().into(),
@@ -1871,11 +1875,11 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 not_solved: st.not_solved,
                 model_failures: st.model_failures,
                 dropped_oldest: handoff.counters.dropped_oldest.load(Ordering::Relaxed),
-                mean_model_ms: st.model_nanos as f64 / st.solved.max(1) as f64 / 1e6,
+                mean_model_ms: st.per_solved(st.model_nanos) / 1e6,
                 marker_error_mm: st.marker_error_mm_sum / st.error_frames.max(1) as f64,
                 joint_error_mm: st.joint_error_mm_sum / st.error_frames.max(1) as f64,
-                measured_markers_per_set: st.measured_markers as f64 / st.solved.max(1) as f64,
-                segments_per_set: st.fitted_segments as f64 / st.solved.max(1) as f64,
+                measured_markers_per_set: st.per_solved(st.measured_markers),
+                segments_per_set: st.per_solved(st.fitted_segments),
                 model_allocations_per_call: (
                     if st.model_allocations_min == u64::MAX {
                         0

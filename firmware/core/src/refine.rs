@@ -333,8 +333,7 @@ pub struct Refiner {
     fixed: [bool; MARKER_COUNT],
     /// Per marker: the camera mask of the single-camera point it was placed on by tracking.
     ray_mask: [u8; MARKER_COUNT],
-    /// Per segment: its fit in this frame set and in the last one.
-    this_fit: [Option<Similarity>; JOINT_COUNT],
+    /// Per segment: its fit in the last frame set.
     last_fit: [Option<Similarity>; JOINT_COUNT],
     /// The last two refined frame sets' markers and which of them were measured.
     last: [Vec3; MARKER_COUNT],
@@ -384,6 +383,11 @@ fn closest_approach(o1: Vec3, u1: Vec3, o2: Vec3, u2: Vec3) -> Option<(f32, f32,
     let t = (e - b * d) / den;
     let gap = (o1 + u1 * s) - (o2 + u2 * t);
     Some((s, t, gap.length()))
+}
+
+/// The markers of `segment` (in [`MARKER_SEGMENT`]).
+fn segment_members(segment: usize) -> impl Iterator<Item = usize> + Clone {
+    (0..MARKER_COUNT).filter(move |&i| MARKER_SEGMENT[i] as usize == segment)
 }
 
 fn single_camera(mask: u8) -> Option<usize> {
@@ -450,7 +454,6 @@ impl Refiner {
             yaw_bin: [None; MAX_CAMERAS],
             fixed: [false; MARKER_COUNT],
             ray_mask: [0; MARKER_COUNT],
-            this_fit: [None; JOINT_COUNT],
             last_fit: [None; JOINT_COUNT],
             last: [Vec3::ZERO; MARKER_COUNT],
             last_measured: [false; MARKER_COUNT],
@@ -640,7 +643,7 @@ impl Refiner {
         }
         if self.config.segment_match_min > 0 && !self.triangulated.is_empty() {
             stats.segments_matched = self.match_segments(markers);
-            labelled = self.label.iter().filter(|l| l.is_some()).count() as u16;
+            labelled = self.labelled_count();
             if labelled > 0 {
                 self.place(markers);
             }
@@ -649,6 +652,8 @@ impl Refiner {
             stats.ray_tracked =
                 self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
         }
+        // This set's segment fits, kept for the next set (`segment_hold`).
+        let mut fitted = [None; JOINT_COUNT];
         if labelled > 0 {
             for (j, distances) in joints.iter_mut().zip(JOINT_MARKER_MM.iter()) {
                 if j.is_finite() {
@@ -656,8 +661,9 @@ impl Refiner {
                 }
             }
             if self.config.segment_min_markers > 0 {
-                self.fit_segments(cloud, camera_centres_world_mm, markers, joints, &mut stats);
-                labelled = self.label.iter().filter(|l| l.is_some()).count() as u16;
+                fitted =
+                    self.fit_segments(cloud, camera_centres_world_mm, markers, joints, &mut stats);
+                labelled = self.labelled_count();
                 // Further passes: the labels so far kept, the markers left unlabelled paired
                 // with the points left (within `segment_pass_gate_mm` of their places now),
                 // and the segments fitted again.
@@ -674,8 +680,14 @@ impl Refiner {
                             *m = self.triangulated[k as usize].position_world_mm;
                         }
                     }
-                    self.fit_segments(cloud, camera_centres_world_mm, markers, joints, &mut stats);
-                    labelled = self.label.iter().filter(|l| l.is_some()).count() as u16;
+                    fitted = self.fit_segments(
+                        cloud,
+                        camera_centres_world_mm,
+                        markers,
+                        joints,
+                        &mut stats,
+                    );
+                    labelled = self.labelled_count();
                 }
             }
         }
@@ -684,8 +696,7 @@ impl Refiner {
             stats.ray_tracked =
                 self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
         }
-        self.last_fit = self.this_fit;
-        self.this_fit = [None; JOINT_COUNT];
+        self.last_fit = fitted;
         self.before = self.last;
         self.before_measured = self.last_measured;
         self.last = *markers;
@@ -843,13 +854,11 @@ impl Refiner {
             let mut template = [Vec3::ZERO; segment::MAX_MEMBERS];
             let mut predicted = [Vec3::ZERO; segment::MAX_MEMBERS];
             let mut m = 0;
-            for i in 0..MARKER_COUNT {
-                if MARKER_SEGMENT[i] as usize == segment && m < segment::MAX_MEMBERS {
-                    members[m] = i;
-                    template[m] = Vec3::from(MARKER_TEMPLATE_MM[i]);
-                    predicted[m] = current[i];
-                    m += 1;
-                }
+            for i in segment_members(segment).take(segment::MAX_MEMBERS) {
+                members[m] = i;
+                template[m] = Vec3::from(MARKER_TEMPLATE_MM[i]);
+                predicted[m] = current[i];
+                m += 1;
             }
             if m < 3 {
                 continue;
@@ -917,7 +926,7 @@ impl Refiner {
         markers: &mut [Vec3; MARKER_COUNT],
         joints: &mut [Vec3; JOINT_COUNT],
         stats: &mut RefineStats,
-    ) {
+    ) -> [Option<Similarity>; JOINT_COUNT] {
         let min = self.config.segment_min_markers as usize;
         // Where each marker was measured: its triangulated point, or (`segment_rays`) where
         // ray tracking put it on one camera's ray.
@@ -931,11 +940,9 @@ impl Refiner {
         for (segment, fit_slot) in fits.iter_mut().enumerate() {
             let mut excluded = None;
             for _attempt in 0..2 {
-                let members = (0..MARKER_COUNT).filter_map(|i| {
-                    let at = measured[i]?;
-                    (MARKER_SEGMENT[i] as usize == segment && excluded != Some(i))
-                        .then(|| (i, Vec3::from(MARKER_TEMPLATE_MM[i]), at))
-                });
+                let members = segment_members(segment)
+                    .filter(|&i| excluded != Some(i))
+                    .filter_map(|i| Some((i, Vec3::from(MARKER_TEMPLATE_MM[i]), measured[i]?)));
                 if members.clone().count() < min.max(3) {
                     break;
                 }
@@ -975,32 +982,33 @@ impl Refiner {
                 if fits[segment].is_some() {
                     continue;
                 }
-                let members = (0..MARKER_COUNT)
-                    .filter(|i| MARKER_SEGMENT[*i] as usize == segment)
-                    .map(|i| (Vec3::from(MARKER_TEMPLATE_MM[i]), markers[i]));
-                if members.clone().count() >= 3 {
-                    *slot = segment::fit_similarity(members, self.config.segment_scale);
-                }
                 // Fitted in the last frame set and measured in some markers now: that fit's
-                // turn and scale, moved onto the measured markers.
-                if let (true, Some(last)) = (self.config.segment_hold, self.last_fit[segment]) {
-                    let mut n = 0.0;
-                    let mut offset = Vec3::ZERO;
-                    for i in 0..MARKER_COUNT {
-                        if let (true, Some(at)) =
-                            (MARKER_SEGMENT[i] as usize == segment, measured[i])
-                        {
-                            offset += at - last.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
-                            n += 1.0;
+                // turn and scale, moved onto the measured markers; otherwise the template
+                // fitted to where the markers are.
+                let held = self.last_fit[segment]
+                    .filter(|_| self.config.segment_hold)
+                    .and_then(|last| {
+                        let (mut n, mut offset) = (0.0, Vec3::ZERO);
+                        for i in segment_members(segment) {
+                            if let Some(at) = measured[i] {
+                                offset += at - last.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
+                                n += 1.0;
+                            }
                         }
-                    }
-                    if n > 0.0 {
-                        *slot = Some(Similarity {
+                        (n > 0.0).then(|| Similarity {
                             translation: last.translation + offset / n,
                             ..last
-                        });
+                        })
+                    });
+                *slot = held.or_else(|| {
+                    let members = segment_members(segment)
+                        .map(|i| (Vec3::from(MARKER_TEMPLATE_MM[i]), markers[i]));
+                    if members.clone().count() >= 3 {
+                        segment::fit_similarity(members, self.config.segment_scale)
+                    } else {
+                        None
                     }
-                }
+                });
             }
         }
         if self.config.segment_ray_gate_mm > 0.0 {
@@ -1076,7 +1084,7 @@ impl Refiner {
             }
         }
         stats.segments = fits.iter().filter(|f| f.is_some()).count() as u16;
-        self.this_fit = fits;
+        fits
     }
 
     /// A segment not fitted but measured in one or two markers: its other markers take the
@@ -1094,13 +1102,12 @@ impl Refiner {
         camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
         markers: &mut [Vec3; MARKER_COUNT],
     ) -> Option<Similarity> {
-        let in_segment = |i: usize| MARKER_SEGMENT[i] as usize == segment;
-        if !(0..MARKER_COUNT).any(|i| in_segment(i) && measured[i].is_some()) {
+        if !segment_members(segment).any(|i| measured[i].is_some()) {
             return None;
         }
         self.pairings.clear();
         let n = cloud.len().min(self.used.len());
-        for i in (0..MARKER_COUNT).filter(|&i| in_segment(i) && measured[i].is_none()) {
+        for i in segment_members(segment).filter(|&i| measured[i].is_none()) {
             let at = prior.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
             // Past the pairings' room (MARKER_COUNT * MAX_TRIANGULATED) one is left out.
             let _ = self.push_ray_pairings(
@@ -1126,13 +1133,11 @@ impl Refiner {
             let placed = self.on_ray(ray, at, self.config.segment_ray_sigma_mm);
             on_ray[i] = Some((placed, p.point, point.camera_mask));
         }
-        let members = (0..MARKER_COUNT)
-            .filter(|&i| in_segment(i))
-            .filter_map(|i| {
-                measured[i]
-                    .or(on_ray[i].map(|r| r.0))
-                    .map(|at| (Vec3::from(MARKER_TEMPLATE_MM[i]), at))
-            });
+        let members = segment_members(segment).filter_map(|i| {
+            measured[i]
+                .or(on_ray[i].map(|r| r.0))
+                .map(|at| (Vec3::from(MARKER_TEMPLATE_MM[i]), at))
+        });
         if members.clone().count() < 3 {
             return None;
         }
@@ -1185,6 +1190,11 @@ impl Refiner {
         for p in &self.pairings {
             self.label[p.marker as usize] = Some(p.point);
         }
+        self.labelled_count()
+    }
+
+    /// Markers labelled with a triangulated point now.
+    fn labelled_count(&self) -> u16 {
         self.label.iter().filter(|l| l.is_some()).count() as u16
     }
 
@@ -1359,9 +1369,7 @@ mod tests {
             translation: Vec3::new(400.0, 1200.0, 150.0),
         };
         let segment = joint::LEFT_FORE_ARM;
-        let members: HVec<usize, 8> = (0..MARKER_COUNT)
-            .filter(|&i| MARKER_SEGMENT[i] as usize == segment)
-            .collect();
+        let members: HVec<usize, 8> = segment_members(segment).collect();
         assert!(members.len() >= 6);
         let truth: [Vec3; MARKER_COUNT] =
             core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
@@ -1421,12 +1429,8 @@ mod tests {
             Vec3::new(a.sin(), a.cos(), (0.5 * a).sin()).normalize() * 20.0
         };
         let mut markers: [Vec3; MARKER_COUNT] = core::array::from_fn(|i| truth[i] + noise(i));
-        let arm: HVec<usize, 8> = (0..MARKER_COUNT)
-            .filter(|&i| MARKER_SEGMENT[i] as usize == joint::LEFT_FORE_ARM)
-            .collect();
-        let foot: HVec<usize, 8> = (0..MARKER_COUNT)
-            .filter(|&i| MARKER_SEGMENT[i] as usize == joint::LEFT_FOOT)
-            .collect();
+        let arm: HVec<usize, 8> = segment_members(joint::LEFT_FORE_ARM).collect();
+        let foot: HVec<usize, 8> = segment_members(joint::LEFT_FOOT).collect();
         assert!(foot.len() >= 4);
         let mut cloud: HVec<CloudPoint, 16> = HVec::new();
         for (n, &i) in arm.iter().take(4).enumerate() {
@@ -1496,9 +1500,7 @@ mod tests {
         };
         let truth: [Vec3; MARKER_COUNT] =
             core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
-        let foot: HVec<usize, 8> = (0..MARKER_COUNT)
-            .filter(|&i| MARKER_SEGMENT[i] as usize == joint::LEFT_FOOT)
-            .collect();
+        let foot: HVec<usize, 8> = segment_members(joint::LEFT_FOOT).collect();
         assert_eq!(foot.len(), 4);
         let mut cloud: HVec<CloudPoint, 8> = HVec::new();
         let _ = cloud.push(seen(0, truth[foot[0]], 12.0));
@@ -1564,9 +1566,7 @@ mod tests {
             };
             pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])) + far
         });
-        let arm: HVec<usize, 8> = (0..MARKER_COUNT)
-            .filter(|&i| MARKER_SEGMENT[i] as usize == joint::LEFT_FORE_ARM)
-            .collect();
+        let arm: HVec<usize, 8> = segment_members(joint::LEFT_FORE_ARM).collect();
         let mut cloud: HVec<CloudPoint, 16> = HVec::new();
         for (n, &i) in arm.iter().take(5).enumerate() {
             let _ = cloud.push(seen(0, truth[i], 6.0 - n as f32));
@@ -1616,9 +1616,7 @@ mod tests {
             ..first
         };
         let (a, b) = (segment_truth(&first), segment_truth(&second));
-        let arm: HVec<usize, 8> = (0..MARKER_COUNT)
-            .filter(|&i| MARKER_SEGMENT[i] as usize == joint::LEFT_FORE_ARM)
-            .collect();
+        let arm: HVec<usize, 8> = segment_members(joint::LEFT_FORE_ARM).collect();
         let mut cloud_a: HVec<CloudPoint, 16> = HVec::new();
         for (n, &i) in arm.iter().take(4).enumerate() {
             let _ = cloud_a.push(seen(0, a[i], 5.0 - n as f32));
