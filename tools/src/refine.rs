@@ -225,6 +225,11 @@ fn segment_templates(
             let c = centre(pts);
             (pts.iter().map(|p| p.distance_squared(c)).sum::<f32>() / pts.len() as f32).sqrt()
         };
+        // Sample s's markers mapped onto `mean` (a similarity fit).
+        let align = |s: usize, mean: &[Vec3]| {
+            fit_similarity(of(s).into_iter().zip(mean.iter().copied()), true)
+                .ok_or_else(|| format!("segment {segment}: no fit in sample {s}"))
+        };
         let mean_size = samples.iter().map(|&s| size(&of(s))).sum::<f32>() / samples.len() as f32;
         let mut mean: Vec<Vec3> = {
             let p = of(first);
@@ -234,11 +239,9 @@ fn segment_templates(
         for _round in 0..5 {
             let mut sum = vec![Vec3::ZERO; members.len()];
             for &s in &samples {
-                let p = of(s);
-                let fit = fit_similarity(p.iter().copied().zip(mean.iter().copied()), true)
-                    .ok_or_else(|| format!("segment {segment}: no fit in sample {s}"))?;
-                for (acc, q) in sum.iter_mut().zip(&p) {
-                    *acc += fit.apply(*q);
+                let fit = align(s, &mean)?;
+                for (acc, q) in sum.iter_mut().zip(of(s)) {
+                    *acc += fit.apply(q);
                 }
             }
             let avg: Vec<Vec3> = sum.iter().map(|v| *v / samples.len() as f32).collect();
@@ -250,11 +253,7 @@ fn segment_templates(
         // and their spread the RMS about it.
         let fits = samples
             .iter()
-            .map(|&s| {
-                let p = of(s);
-                fit_similarity(p.iter().copied().zip(mean.iter().copied()), true)
-                    .ok_or_else(|| format!("segment {segment}: no fit in sample {s}"))
-            })
+            .map(|&s| align(s, &mean))
             .collect::<Result<Vec<_>, _>>()?;
         for (slot, &i) in members.iter().enumerate() {
             template[i] = mean[slot].to_array().map(f64::from);
