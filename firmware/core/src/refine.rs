@@ -79,6 +79,8 @@ pub const MAX_CAMERAS: usize = 8;
 pub const MAX_PAIR_CANDIDATES: usize = 4096;
 /// Triangulated points kept per frame set.
 pub const MAX_TRIANGULATED: usize = 128;
+/// Most single-camera rays one segment's shape match looks at.
+const MATCH_RAYS: usize = 32;
 
 /// The refinement's settings (`[refine]` in `democap run`'s config file, every key optional:
 /// the defaults are the ones chosen on val).
@@ -165,6 +167,23 @@ pub struct RefineConfig {
     /// measured in some markers, takes that fit's turn and scale moved onto them for its
     /// other markers' places (steps 8-9), instead of the template fitted to the model's.
     pub segment_hold: bool,
+    /// A segment measured in exactly two markers turns about the line through them to the
+    /// turn that puts most of its other markers on single-camera rays passing within this
+    /// ([`segment::hinge_fit`]); that pose, not the template fit to the model's markers, is
+    /// where ray completion looks for their rays, within this gate too (0: off), mm.
+    pub segment_hinge_gate_mm: f32,
+    /// What a turn away from the one nearest the prior pose costs, mm per radian.
+    pub segment_hinge_prior_mm_per_rad: f32,
+    /// A shape match counts its markers within this of a single-camera ray as explained
+    /// too (the most explained wins; 0: off), mm.
+    pub segment_match_ray_gate_mm: f32,
+    /// A match of three markers relabels them too where this many others lie on rays (0:
+    /// never).
+    pub segment_match_ray_min: u8,
+    /// `segment_ray_sigma_mm` for the markers placed on rays near a turned pose.
+    pub segment_hinge_sigma_mm: f32,
+    /// The turn must put at least this many of the other markers on rays.
+    pub segment_hinge_min_rays: u8,
 }
 
 impl Default for RefineConfig {
@@ -201,6 +220,12 @@ impl Default for RefineConfig {
             segment_passes: 2,
             segment_pass_gate_mm: 80.0,
             segment_hold: true,
+            segment_hinge_gate_mm: 10.0,
+            segment_hinge_prior_mm_per_rad: 20.0,
+            segment_match_ray_gate_mm: 15.0,
+            segment_match_ray_min: 2,
+            segment_hinge_sigma_mm: 10.0,
+            segment_hinge_min_rays: 2,
         }
     }
 }
@@ -240,6 +265,7 @@ impl RefineConfig {
             ("segment_ray_sigma_mm", self.segment_ray_sigma_mm),
             ("segment_ray_residual_mm", self.segment_ray_residual_mm),
             ("segment_pass_gate_mm", self.segment_pass_gate_mm),
+            ("segment_hinge_sigma_mm", self.segment_hinge_sigma_mm),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -256,6 +282,12 @@ impl RefineConfig {
             ("joint_field_shrink", self.joint_field_shrink),
             ("segment_ray_gate_mm", self.segment_ray_gate_mm),
             ("segment_match_share", self.segment_match_share),
+            ("segment_hinge_gate_mm", self.segment_hinge_gate_mm),
+            ("segment_match_ray_gate_mm", self.segment_match_ray_gate_mm),
+            (
+                "segment_hinge_prior_mm_per_rad",
+                self.segment_hinge_prior_mm_per_rad,
+            ),
         ];
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -333,6 +365,8 @@ pub struct Refiner {
     fixed: [bool; MARKER_COUNT],
     /// Per marker: the camera mask of the single-camera point it was placed on by tracking.
     ray_mask: [u8; MARKER_COUNT],
+    /// The single-camera rays of the cloud's unused points (hinge search).
+    rays: HVec<segment::Ray, { crate::fuse::MAX_CLOUD_POINTS }>,
     /// Per segment: its fit in the last frame set.
     last_fit: [Option<Similarity>; JOINT_COUNT],
     /// The last two refined frame sets' markers and which of them were measured.
@@ -454,6 +488,7 @@ impl Refiner {
             yaw_bin: [None; MAX_CAMERAS],
             fixed: [false; MARKER_COUNT],
             ray_mask: [0; MARKER_COUNT],
+            rays: HVec::new(),
             last_fit: [None; JOINT_COUNT],
             last: [Vec3::ZERO; MARKER_COUNT],
             last_measured: [false; MARKER_COUNT],
@@ -642,7 +677,7 @@ impl Refiner {
             self.place(markers);
         }
         if self.config.segment_match_min > 0 && !self.triangulated.is_empty() {
-            stats.segments_matched = self.match_segments(markers);
+            stats.segments_matched = self.match_segments(markers, cloud, camera_centres_world_mm);
             labelled = self.labelled_count();
             if labelled > 0 {
                 self.place(markers);
@@ -845,10 +880,20 @@ impl Refiner {
     /// Each segment matched by shape to the triangulated points near its markers: a match of
     /// at least `segment_match_min` markers labels them with their points (taking the
     /// points from any other marker) and unlabels its other members.
-    fn match_segments(&mut self, current: &[Vec3; MARKER_COUNT]) -> u16 {
+    fn match_segments(
+        &mut self,
+        current: &[Vec3; MARKER_COUNT],
+        cloud: &[CloudPoint],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+    ) -> u16 {
         let c = self.config;
         let gate2 = c.segment_match_gate_mm * c.segment_match_gate_mm;
         let mut matched_segments = 0;
+        if c.segment_match_ray_gate_mm > 0.0 {
+            self.collect_rays(cloud, camera_centres_world_mm);
+        } else {
+            self.rays.clear();
+        }
         for segment in 0..JOINT_COUNT {
             let mut members = [0usize; segment::MAX_MEMBERS];
             let mut template = [Vec3::ZERO; segment::MAX_MEMBERS];
@@ -876,6 +921,24 @@ impl Refiner {
                     n += 1;
                 }
             }
+            // The rays passing within the gate of the segment's places.
+            let mut rays = [segment::Ray {
+                origin: Vec3::ZERO,
+                direction: Vec3::Z,
+                near_mm: 0.0,
+                far_mm: 0.0,
+            }; MATCH_RAYS];
+            let mut n_rays = 0;
+            for r in &self.rays {
+                let near = predicted[..m].iter().any(|p| {
+                    let rel = *p - r.origin;
+                    (rel - r.direction * rel.dot(r.direction)).length_squared() < gate2
+                });
+                if near && n_rays < MATCH_RAYS {
+                    rays[n_rays] = *r;
+                    n_rays += 1;
+                }
+            }
             let Some(found) = segment::match_segment(
                 &template[..m],
                 &predicted[..m],
@@ -885,10 +948,15 @@ impl Refiner {
                 c.segment_residual_mm,
                 c.segment_match_gate_mm,
                 (0.8, 1.25),
+                &rays[..n_rays],
+                c.segment_match_ray_gate_mm,
             ) else {
                 continue;
             };
-            if found.inliers < c.segment_match_min {
+            let with_rays = found.inliers >= 3
+                && c.segment_match_ray_min > 0
+                && found.rays_hit >= c.segment_match_ray_min;
+            if found.inliers < c.segment_match_min && !with_rays {
                 continue;
             }
             matched_segments += 1;
@@ -1013,12 +1081,22 @@ impl Refiner {
         }
         if self.config.segment_ray_gate_mm > 0.0 {
             for segment in 0..JOINT_COUNT {
-                let Some(prior) = rigid[segment] else {
+                let Some(mut prior) = rigid[segment] else {
                     continue;
                 };
+                let mut gate_mm = self.config.segment_ray_gate_mm;
+                let mut sigma_mm = self.config.segment_ray_sigma_mm;
+                if let Some(hinged) =
+                    self.hinge(segment, &prior, &measured, cloud, camera_centres_world_mm)
+                {
+                    prior = hinged;
+                    gate_mm = self.config.segment_hinge_gate_mm;
+                    sigma_mm = self.config.segment_hinge_sigma_mm;
+                }
                 if let Some(fit) = self.complete_with_rays(
                     segment,
                     &prior,
+                    (gate_mm, sigma_mm),
                     &measured,
                     cloud,
                     camera_centres_world_mm,
@@ -1093,10 +1171,12 @@ impl Refiner {
     /// (`segment_ray_sigma_mm`) and the measured depth; with three or more in all, and
     /// every one within `segment_residual_mm` of its place in their fit, the fit stands
     /// (the ray markers keep their places and their cameras, the points are used).
+    #[allow(clippy::too_many_arguments)]
     fn complete_with_rays(
         &mut self,
         segment: usize,
         prior: &Similarity,
+        (gate_mm, sigma_mm): (f32, f32),
         measured: &[Option<Vec3>; MARKER_COUNT],
         cloud: &[CloudPoint],
         camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
@@ -1110,13 +1190,7 @@ impl Refiner {
         for i in segment_members(segment).filter(|&i| measured[i].is_none()) {
             let at = prior.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
             // Past the pairings' room (MARKER_COUNT * MAX_TRIANGULATED) one is left out.
-            let _ = self.push_ray_pairings(
-                i,
-                at,
-                self.config.segment_ray_gate_mm,
-                &cloud[..n],
-                camera_centres_world_mm,
-            );
+            let _ = self.push_ray_pairings(i, at, gate_mm, &cloud[..n], camera_centres_world_mm);
         }
         if self.pairings.is_empty() {
             return None;
@@ -1130,7 +1204,7 @@ impl Refiner {
                 continue;
             };
             let at = prior.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
-            let placed = self.on_ray(ray, at, self.config.segment_ray_sigma_mm);
+            let placed = self.on_ray(ray, at, sigma_mm);
             on_ray[i] = Some((placed, p.point, point.camera_mask));
         }
         let members = segment_members(segment).filter_map(|i| {
@@ -1156,6 +1230,80 @@ impl Refiner {
             }
         }
         Some(fit)
+    }
+
+    /// A segment measured in exactly two markers: its pose turned about them to put its
+    /// others on the unused single-camera rays ([`segment::hinge_fit`], `prior` the pose
+    /// nearest which it turns); `None` otherwise or where no turn does.
+    fn hinge(
+        &mut self,
+        segment: usize,
+        prior: &Similarity,
+        measured: &[Option<Vec3>; MARKER_COUNT],
+        cloud: &[CloudPoint],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+    ) -> Option<Similarity> {
+        let c = self.config;
+        if c.segment_hinge_gate_mm <= 0.0 {
+            return None;
+        }
+        let mut ends = [(Vec3::ZERO, Vec3::ZERO); 2];
+        let mut others = [Vec3::ZERO; segment::MAX_MEMBERS];
+        let (mut n_ends, mut n_others) = (0, 0);
+        for i in segment_members(segment) {
+            let t = Vec3::from(MARKER_TEMPLATE_MM[i]);
+            match measured[i] {
+                Some(at) if n_ends < 2 => {
+                    ends[n_ends] = (t, at);
+                    n_ends += 1;
+                }
+                Some(_) => return None,
+                None if n_others < others.len() => {
+                    others[n_others] = t;
+                    n_others += 1;
+                }
+                None => {}
+            }
+        }
+        if n_ends != 2 || n_others == 0 {
+            return None;
+        }
+        self.collect_rays(cloud, camera_centres_world_mm);
+        let search = segment::TurnSearch {
+            gate_mm: c.segment_hinge_gate_mm,
+            prior_mm_per_rad: c.segment_hinge_prior_mm_per_rad,
+            scale_range: (0.8, 1.25),
+            with_scale: c.segment_scale,
+            min_on_rays: c.segment_hinge_min_rays as usize,
+        };
+        segment::hinge_fit(ends, &others[..n_others], &self.rays, prior, &search)
+    }
+
+    /// The rays of the cloud's single-camera points not used yet, into `self.rays`, each
+    /// from its measured depth give or take `depth_gate_sigmas` depth errors.
+    fn collect_rays(
+        &mut self,
+        cloud: &[CloudPoint],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+    ) {
+        self.rays.clear();
+        let n = cloud.len().min(self.used.len());
+        for (k, p) in cloud[..n].iter().enumerate() {
+            if self.used[k] {
+                continue;
+            }
+            let Some((_, o, u, measured)) = ray_of(p, camera_centres_world_mm) else {
+                continue;
+            };
+            let spread = self.config.depth_gate_sigmas * self.depth_sigma_mm(measured);
+            // Room for every cloud point: cannot fail.
+            let _ = self.rays.push(segment::Ray {
+                origin: o,
+                direction: u,
+                near_mm: (measured - spread).max(0.0),
+                far_mm: measured + spread,
+            });
+        }
     }
 
     /// Pairs the current markers with the triangulated points, closest first.
@@ -1544,6 +1692,110 @@ mod tests {
         });
         assert_eq!(s.segments_with_rays, 0);
         assert!(markers[foot[3]].distance(truth[foot[3]]) > 8.0);
+    }
+
+    #[test]
+    fn a_segment_measured_in_two_markers_turns_about_them_onto_single_camera_rays() {
+        // The left forearm where its template says. Cameras 0 and 1 saw two of its markers,
+        // camera 0 alone its other five (depths 30 mm off); the model turned it 90 degrees
+        // about the line through the two.
+        let pose = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::new(0.3, 1.0, 0.2).normalize(), 0.9),
+            scale: 1.0,
+            translation: Vec3::new(100.0, 1100.0, 200.0),
+        };
+        let truth: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        let arm: HVec<usize, 8> = segment_members(joint::LEFT_FORE_ARM).collect();
+        assert_eq!(arm.len(), 7);
+        let (a, b) = (truth[arm[0]], truth[arm[1]]);
+        let turn = glam::Quat::from_axis_angle((b - a).normalize(), 90f32.to_radians());
+        let model: [Vec3; MARKER_COUNT] = core::array::from_fn(|i| a + turn * (truth[i] - a));
+        let mut cloud: HVec<CloudPoint, 16> = HVec::new();
+        for (camera, depth_error_mm) in [(0, 3.0), (1, -2.0)] {
+            let _ = cloud.push(seen(camera, a, depth_error_mm));
+            let _ = cloud.push(seen(camera, b, -depth_error_mm));
+        }
+        for (k, &i) in arm[2..].iter().enumerate() {
+            let _ = cloud.push(seen(0, truth[i], if k % 2 == 0 { 30.0 } else { -30.0 }));
+        }
+        let run = |config: RefineConfig| {
+            let mut markers = model;
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            let mut r = Refiner::new(config);
+            let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+            (s, markers)
+        };
+        let (s, markers) = run(RefineConfig::default());
+        assert_eq!((s.triangulated, s.labelled), (2, 2), "{s:?}");
+        assert_eq!(s.segments_with_rays, 1, "{s:?}");
+        // All within 12 mm (the depths pull the ray markers a sixth of their 30 mm error
+        // along their rays; the turn's 3 degree steps a few mm), where the model was up to
+        // 140 mm off.
+        for &i in arm.iter() {
+            let e = markers[i].distance(truth[i]);
+            assert!(e < 12.0, "marker {i}: {e} mm");
+        }
+        // Without the turn the rays are looked for near the model's turned places.
+        let (s, markers) = run(RefineConfig {
+            segment_hinge_gate_mm: 0.0,
+            ..RefineConfig::default()
+        });
+        let worst = arm
+            .iter()
+            .map(|&i| markers[i].distance(truth[i]))
+            .fold(0.0f32, f32::max);
+        assert_eq!(s.segments_with_rays, 0, "{s:?}");
+        assert!(worst > 50.0, "{worst} mm");
+    }
+
+    #[test]
+    fn three_measured_markers_the_model_mixed_up_are_relabelled_where_rays_confirm_the_shape() {
+        // The left forearm where its template says: cameras 0 and 1 saw three of its
+        // markers, camera 0 alone three others. The model swapped two of the measured ones
+        // (93 mm apart) and put the rest 40 mm off.
+        let pose = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::new(0.3, 1.0, 0.2).normalize(), 0.9),
+            scale: 1.0,
+            translation: Vec3::new(100.0, 1100.0, 200.0),
+        };
+        let truth: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        let arm: HVec<usize, 8> = segment_members(joint::LEFT_FORE_ARM).collect();
+        let (measured, seen_once) = (&arm[..3], &arm[3..6]);
+        let mut cloud: HVec<CloudPoint, 16> = HVec::new();
+        for &i in measured {
+            let _ = cloud.push(seen(0, truth[i], 3.0));
+            let _ = cloud.push(seen(1, truth[i], -3.0));
+        }
+        for &i in seen_once {
+            let _ = cloud.push(seen(0, truth[i], 20.0));
+        }
+        let mut model = truth.map(|m| m + Vec3::new(40.0, 0.0, 0.0));
+        let (a, b) = (measured[0], measured[2]);
+        model[a] = truth[b] + Vec3::new(2.0, 0.0, 0.0);
+        model[b] = truth[a] + Vec3::new(2.0, 0.0, 0.0);
+        let run = |config: RefineConfig| {
+            let mut markers = model;
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            let mut r = Refiner::new(config);
+            let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+            let worst = arm
+                .iter()
+                .map(|&i| markers[i].distance(truth[i]))
+                .fold(0.0f32, f32::max);
+            (s, worst)
+        };
+        let (s, worst) = run(RefineConfig::default());
+        assert_eq!((s.triangulated, s.segments_matched), (3, 1), "{s:?}");
+        assert!(worst < 12.0, "{worst} mm, {s:?}");
+        // A match of three markers alone does not relabel them.
+        let (s, worst) = run(RefineConfig {
+            segment_match_ray_min: 0,
+            ..RefineConfig::default()
+        });
+        assert_eq!(s.segments_matched, 0, "{s:?}");
+        assert!(worst > 30.0, "{worst} mm, {s:?}");
     }
 
     #[test]

@@ -100,6 +100,8 @@ pub struct SegmentMatch {
     /// Per member: the candidate point it matched.
     pub points: [Option<u8>; MAX_MEMBERS],
     pub inliers: u8,
+    /// Members not matched to a point that lie on one of the rays given.
+    pub rays_hit: u8,
     /// Mean distance of the fitted members from their predicted places, mm.
     pub prior_mm: f32,
 }
@@ -111,6 +113,9 @@ pub struct SegmentMatch {
 /// other member joins at the nearest free point within `inlier_mm` of its fitted place. The
 /// match with the most members wins, the one nearest the `predicted` places (mean, at most
 /// `prior_gate_mm`) among equals; a fit scaling the template outside `scale_range` is none.
+/// With `rays` (single-camera measurements), a member no point joined but within
+/// `ray_gate_mm` of one of them counts too (`rays_hit`), and the most members matched or
+/// on rays wins.
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)] // index loops over parallel tables
 pub fn match_segment(
     template: &[Vec3],
@@ -121,6 +126,8 @@ pub fn match_segment(
     inlier_mm: f32,
     prior_gate_mm: f32,
     scale_range: (f32, f32),
+    rays: &[Ray],
+    ray_gate_mm: f32,
 ) -> Option<SegmentMatch> {
     let m = template.len().min(predicted.len()).min(MAX_MEMBERS);
     let n = points.len().min(MAX_CANDIDATES);
@@ -205,11 +212,24 @@ pub fn match_segment(
                             if prior_mm > prior_gate_mm {
                                 continue;
                             }
+                            let mut rays_hit = 0u8;
+                            for i in 0..m {
+                                if matched[i].is_some() {
+                                    continue;
+                                }
+                                let at = fit.apply(template[i]);
+                                if rays
+                                    .iter()
+                                    .any(|r| r.off_ray_mm(at).is_some_and(|d| d < ray_gate_mm))
+                                {
+                                    rays_hit += 1;
+                                }
+                            }
                             let better = match &best {
                                 None => true,
                                 Some(b) => {
-                                    inliers > b.inliers
-                                        || (inliers == b.inliers && prior_mm < b.prior_mm)
+                                    let (now, then) = (inliers + rays_hit, b.inliers + b.rays_hit);
+                                    now > then || (now == then && prior_mm < b.prior_mm)
                                 }
                             };
                             if better {
@@ -217,6 +237,7 @@ pub fn match_segment(
                                     fit,
                                     points: matched,
                                     inliers,
+                                    rays_hit,
                                     prior_mm,
                                 });
                             }
@@ -227,6 +248,142 @@ pub fn match_segment(
         }
     }
     best
+}
+
+/// A single-camera measurement: the marker lies on the ray from `origin` along the unit
+/// `direction`, between `near_mm` and `far_mm` from the origin (its measured depth give or
+/// take the depth error).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    pub origin: Vec3,
+    pub direction: Vec3,
+    pub near_mm: f32,
+    pub far_mm: f32,
+}
+
+impl Ray {
+    /// How far `p` is from the ray, mm; `None` where `p` is outside the measured depths.
+    pub fn off_ray_mm(&self, p: Vec3) -> Option<f32> {
+        let rel = p - self.origin;
+        let along = rel.dot(self.direction);
+        (along >= self.near_mm && along <= self.far_mm)
+            .then(|| (rel - self.direction * along).length())
+    }
+}
+
+/// Steps of the hinge search's turn, a full circle.
+pub const HINGE_STEPS: usize = 120;
+
+/// How [`hinge_fit`] searches.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TurnSearch {
+    /// A member this near a ray is on it; one farther costs this, mm.
+    pub gate_mm: f32,
+    /// What a turn away from the one nearest the prior pose costs, mm per radian.
+    pub prior_mm_per_rad: f32,
+    /// The ends' distance over the template's must lie in this range.
+    pub scale_range: (f32, f32),
+    /// The fit scales the template by the ends' distance (`false`: scale 1).
+    pub with_scale: bool,
+    /// A turn counts only with at least this many other members on rays.
+    pub min_on_rays: usize,
+}
+
+/// A segment measured in two members only (`ends`: their template places and measured
+/// points) can still turn about the line through them. Each turn (in [`HINGE_STEPS`]) places
+/// the other members (`others`, template places); each costs the distance off the nearest
+/// of `rays` (at most `gate_mm`: a member no ray passes near costs `gate_mm`), and the turn
+/// costs `prior_mm_per_rad` for each radian it is from the turn nearest `prior`. The
+/// cheapest turn with at least `min_on_rays` (and one) members on rays is the pose; `None`
+/// where no turn puts them there, where the ends are under 20 mm apart, or where their
+/// distance is not the template's within `scale_range`.
+pub fn hinge_fit(
+    ends: [(Vec3, Vec3); 2],
+    others: &[Vec3],
+    rays: &[Ray],
+    prior: &Similarity,
+    search: &TurnSearch,
+) -> Option<Similarity> {
+    let [(ta, pa), (tb, pb)] = ends;
+    let (dt, dp) = (tb - ta, pb - pa);
+    let (lt, lp) = (dt.length(), dp.length());
+    if lt < 20.0 || lp < 20.0 {
+        return None;
+    }
+    let ratio = lp / lt;
+    if !(ratio >= search.scale_range.0 && ratio <= search.scale_range.1) {
+        return None;
+    }
+    let scale = if search.with_scale { ratio } else { 1.0 };
+    let axis = dp / lp;
+    let base = Quat::from_rotation_arc(dt / lt, axis);
+    let (tm, pm) = ((ta + tb) * 0.5, (pa + pb) * 0.5);
+    let step_rad = core::f32::consts::TAU / HINGE_STEPS as f32;
+    let pose = |step: usize| {
+        let rotation = Quat::from_axis_angle(axis, step as f32 * step_rad) * base;
+        Similarity {
+            rotation,
+            scale,
+            translation: pm - rotation * (tm * scale),
+        }
+    };
+    // Only the rays passing within reach of the segment take part.
+    let reach = others
+        .iter()
+        .map(|t| ((*t - tm) * scale).length())
+        .fold(0.0f32, f32::max)
+        + search.gate_mm;
+    let mut near = [0u16; 256];
+    let mut n_near = 0;
+    for (k, r) in rays.iter().enumerate().take(near.len()) {
+        let rel = pm - r.origin;
+        let along = rel.dot(r.direction);
+        if (rel - r.direction * along).length() < reach {
+            near[n_near] = k as u16;
+            n_near += 1;
+        }
+    }
+    if n_near == 0 || others.is_empty() {
+        return None;
+    }
+    let mut prior_step = 0;
+    let mut prior_cost = f32::INFINITY;
+    for step in 0..HINGE_STEPS {
+        let fit = pose(step);
+        let cost: f32 = others
+            .iter()
+            .map(|t| fit.apply(*t).distance_squared(prior.apply(*t)))
+            .sum();
+        if cost < prior_cost {
+            (prior_cost, prior_step) = (cost, step);
+        }
+    }
+    let mut best: Option<(f32, usize)> = None;
+    for step in 0..HINGE_STEPS {
+        let fit = pose(step);
+        let mut cost_mm = 0.0;
+        let mut on_rays = 0;
+        for t in others {
+            let q = fit.apply(*t);
+            let mut nearest = search.gate_mm;
+            for &k in &near[..n_near] {
+                if let Some(d) = rays[k as usize].off_ray_mm(q) {
+                    nearest = nearest.min(d);
+                }
+            }
+            if nearest < search.gate_mm {
+                on_rays += 1;
+            }
+            cost_mm += nearest;
+        }
+        let apart = step.abs_diff(prior_step);
+        let apart = apart.min(HINGE_STEPS - apart) as f32 * step_rad;
+        cost_mm += search.prior_mm_per_rad * apart;
+        if on_rays >= search.min_on_rays.max(1) && best.is_none_or(|(c, _)| cost_mm < c) {
+            best = Some((cost_mm, step));
+        }
+    }
+    best.map(|(_, step)| pose(step))
 }
 
 #[cfg(test)]
@@ -306,6 +463,8 @@ mod tests {
             10.0,
             150.0,
             (0.8, 1.25),
+            &[],
+            0.0,
         )
         .unwrap();
         assert_eq!(found.inliers, 4);
@@ -331,7 +490,9 @@ mod tests {
                 0.08,
                 10.0,
                 150.0,
-                (0.8, 1.25)
+                (0.8, 1.25),
+                &[],
+                0.0
             )
             .is_none()
         );
@@ -348,7 +509,143 @@ mod tests {
             10.0,
             150.0,
             (0.8, 1.25),
+            &[],
+            0.0,
         );
         assert!(found.is_none_or(|f| f.inliers < 4), "{found:?}");
+    }
+
+    #[test]
+    fn a_hinged_segment_turns_to_the_rays_of_its_other_markers_and_only_with_enough_of_them() {
+        // A 4-marker template: two ends on the hinge, two others 60 and 90 mm off its line.
+        let template = [
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(0.0, 200.0, 0.0),
+            Vec3::new(60.0, 80.0, 0.0),
+            Vec3::new(-40.0, 140.0, 80.0),
+        ];
+        let truth = Similarity {
+            rotation: Quat::from_axis_angle(Vec3::new(1.0, 0.2, -0.4).normalize(), 1.1),
+            scale: 1.0,
+            translation: Vec3::new(300.0, 1000.0, -200.0),
+        };
+        let at = template.map(|t| truth.apply(t));
+        let camera = Vec3::new(0.0, 1800.0, 2500.0);
+        let ray = |p: Vec3| {
+            let d = p.distance(camera);
+            Ray {
+                origin: camera,
+                direction: (p - camera) / d,
+                near_mm: d - 200.0,
+                far_mm: d + 200.0,
+            }
+        };
+        let ends = [(template[0], at[0]), (template[1], at[1])];
+        // The prior: the truth turned 100 degrees about the hinge.
+        let turn = Quat::from_axis_angle((at[1] - at[0]).normalize(), 100f32.to_radians());
+        let prior = Similarity {
+            rotation: turn * truth.rotation,
+            translation: at[0] + turn * (truth.translation - at[0]),
+            ..truth
+        };
+        // A ghost ray passing elsewhere takes no part.
+        let ghost = ray(Vec3::new(900.0, 300.0, 0.0));
+        let rays = [ghost, ray(at[2]), ray(at[3])];
+        let hinge = |rays: &[Ray], ends, min_on_rays| {
+            let search = TurnSearch {
+                gate_mm: 10.0,
+                prior_mm_per_rad: 20.0,
+                scale_range: (0.8, 1.25),
+                with_scale: true,
+                min_on_rays,
+            };
+            hinge_fit(ends, &template[2..], rays, &prior, &search)
+        };
+        let fit = hinge(&rays, ends, 2).expect("both others lie on rays at the true turn");
+        for (t, p) in template.iter().zip(at) {
+            // The 3 degree steps leave at most 1.5 degrees: under 3 mm at 90 mm.
+            assert!(
+                fit.apply(*t).distance(p) < 3.0,
+                "{t}: {}",
+                fit.apply(*t).distance(p)
+            );
+        }
+        // One of the others on a ray is enough only where one is asked for.
+        assert!(hinge(&rays[..2], ends, 2).is_none());
+        let one = hinge(&rays[..2], ends, 1).expect("one ray, one asked for");
+        assert!(one.apply(template[2]).distance(at[2]) < 3.0);
+        // Rays whose measured depths are 400 mm off are none.
+        let far = [at[2], at[3]].map(|p| {
+            let r = ray(p);
+            Ray {
+                near_mm: r.near_mm + 400.0,
+                far_mm: r.far_mm + 400.0,
+                ..r
+            }
+        });
+        assert!(hinge(&far, ends, 1).is_none());
+        // Ends 40 % farther apart than the template's: no turn.
+        let stretched = [ends[0], (template[1], at[0] + (at[1] - at[0]) * 1.4)];
+        assert!(hinge(&rays, stretched, 1).is_none());
+    }
+
+    #[test]
+    fn rays_on_its_other_members_pick_a_three_point_match_from_its_mirror() {
+        // Members 0-2 measured; the triple 0, 1, 3 has the same distances (3 is 2 mirrored
+        // across the line 0-1), so a turn of half a circle about that line matches them too.
+        let template = [
+            Vec3::new(0.0, 0.0, 0.0),
+            Vec3::new(100.0, 0.0, 0.0),
+            Vec3::new(50.0, 80.0, 0.0),
+            Vec3::new(50.0, -80.0, 0.0),
+            Vec3::new(20.0, 30.0, 60.0),
+        ];
+        let truth = Similarity {
+            rotation: Quat::from_axis_angle(Vec3::new(0.2, 1.0, 0.1).normalize(), 0.6),
+            scale: 1.0,
+            translation: Vec3::new(-100.0, 1200.0, 300.0),
+        };
+        let at = template.map(|t| truth.apply(t));
+        let points = [at[0], at[1], at[2]];
+        // The model turned it 150 degrees about the line 0-1: nearer the mirror match.
+        let turn = Quat::from_axis_angle((at[1] - at[0]).normalize(), 150f32.to_radians());
+        let predicted = at.map(|p| at[0] + turn * (p - at[0]));
+        let camera = Vec3::new(0.0, 1800.0, 2500.0);
+        let rays = [at[3], at[4]].map(|p| {
+            let d = p.distance(camera);
+            Ray {
+                origin: camera,
+                direction: (p - camera) / d,
+                near_mm: d - 200.0,
+                far_mm: d + 200.0,
+            }
+        });
+        let run = |rays: &[Ray]| {
+            match_segment(
+                &template,
+                &predicted,
+                &points,
+                8.0,
+                0.08,
+                10.0,
+                400.0,
+                (0.8, 1.25),
+                rays,
+                15.0,
+            )
+            .expect("a triple matches")
+        };
+        let plain = run(&[]);
+        assert_eq!(plain.points[3], Some(2), "{plain:?}");
+        let with_rays = run(&rays);
+        assert_eq!(
+            &with_rays.points[..5],
+            &[Some(0), Some(1), Some(2), None, None],
+            "{with_rays:?}"
+        );
+        assert_eq!((with_rays.inliers, with_rays.rays_hit), (3, 2));
+        for (t, p) in template.iter().zip(at) {
+            assert!(with_rays.fit.apply(*t).distance(p) < 0.1);
+        }
     }
 }
