@@ -149,6 +149,25 @@ fn main() {
         let mut j = [centroid; JOINT_COUNT];
         plain.refine(pts, &centres, &mut m, &mut j, false)
     }));
+    // The same with session 43's segment steps (no rays in the shape matches, no hinge
+    // turns, its match tolerance), for the ratio.
+    let mut before = Box::new(Refiner::new(RefineConfig {
+        segment_hinge_gate_mm: 0.0,
+        segment_match_ray_gate_mm: 0.0,
+        segment_match_ray_min: 0,
+        segment_match_tolerance_mm: 8.0,
+        segment_match_share: 0.08,
+        ..RefineConfig::default()
+    }));
+    timings.push(time(
+        "refine: the same with session 43's segment steps",
+        2000,
+        || {
+            let mut m = stand_in;
+            let mut j = [centroid; JOINT_COUNT];
+            before.refine(pts, &centres, &mut m, &mut j, false)
+        },
+    ));
     // The same cloud again and again, each call following the last: the tracks hold every
     // measured marker (the tracking pass and the rays of the unused points on top).
     timings.push(time(

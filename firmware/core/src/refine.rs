@@ -34,8 +34,10 @@
 //!    `ray_track_gate_mm` of the ray), its distance along the ray weighed between the
 //!    prediction (`track_sigma_mm`) and the measured depth.
 //! 6. **Match segments** (`segment_match_min`): each body segment ([`MARKER_SEGMENT`]) is
-//!    matched by shape to the triangulated points near its markers (`segment.rs`); a match
-//!    of enough markers relabels them.
+//!    matched by shape to the triangulated points near its markers (`segment.rs`); its
+//!    markers on unused single-camera rays count too (`segment_match_ray_gate_mm`), and a
+//!    match of enough markers (or of three with `segment_match_ray_min` more on rays)
+//!    relabels them.
 //! 7. **Fit segments** (`segment_min_markers`): a segment with three or more measured
 //!    markers takes its template ([`MARKER_TEMPLATE_MM`]) by a similarity fit, which
 //!    places its other markers and the joints fixed on it ([`SEGMENT_JOINTS`]); a marker
@@ -43,7 +45,9 @@
 //!    (`segment_rays`), so its markers count as measured.
 //!    A segment measured in one or two markers is completed with the single-camera rays
 //!    passing near its other markers' places (`segment_ray_gate_mm`) and fitted when that
-//!    makes three.
+//!    makes three; one measured in exactly two is first turned about them to the turn that
+//!    puts its other markers on rays (`segment_hinge_gate_mm`, [`segment::hinge_fit`]), and
+//!    completed there.
 //! 8. **Keep shapes** (`segment_rigidify`): a segment not fitted takes its template fitted
 //!    to where the model and the field put its markers.
 //! 9. **Joints follow** (`segment_joint_field`): joints no fit placed move with the fitted
@@ -214,8 +218,8 @@ impl Default for RefineConfig {
             segment_ray_sigma_mm: 40.0,
             segment_ray_residual_mm: 10.0,
             segment_match_min: 4,
-            segment_match_tolerance_mm: 8.0,
-            segment_match_share: 0.08,
+            segment_match_tolerance_mm: 15.0,
+            segment_match_share: 0.12,
             segment_match_gate_mm: 150.0,
             segment_passes: 2,
             segment_pass_gate_mm: 80.0,
@@ -2078,6 +2082,27 @@ mod tests {
                     ..RefineConfig::default()
                 },
                 "segment_ray_gate_mm",
+            ),
+            (
+                RefineConfig {
+                    segment_hinge_gate_mm: -5.0,
+                    ..RefineConfig::default()
+                },
+                "segment_hinge_gate_mm",
+            ),
+            (
+                RefineConfig {
+                    segment_hinge_sigma_mm: 0.0,
+                    ..RefineConfig::default()
+                },
+                "segment_hinge_sigma_mm",
+            ),
+            (
+                RefineConfig {
+                    segment_match_ray_gate_mm: f32::INFINITY,
+                    ..RefineConfig::default()
+                },
+                "segment_match_ray_gate_mm",
             ),
         ] {
             assert_eq!(c.validate(), Err(RefineConfigError::NotPositive(name)));
