@@ -186,7 +186,7 @@ pub struct RefineConfig {
     pub segment_match_ray_min: u8,
     /// `segment_ray_sigma_mm` for the markers placed on rays near a turned pose.
     pub segment_hinge_sigma_mm: f32,
-    /// The turn must put at least this many of the other markers on rays.
+    /// The turn must put at least this many (and one) of the other markers on rays.
     pub segment_hinge_min_rays: u8,
 }
 
@@ -1733,9 +1733,9 @@ mod tests {
         let (s, markers) = run(RefineConfig::default());
         assert_eq!((s.triangulated, s.labelled), (2, 2), "{s:?}");
         assert_eq!(s.segments_with_rays, 1, "{s:?}");
-        // All within 12 mm (the depths pull the ray markers a sixth of their 30 mm error
-        // along their rays; the turn's 3 degree steps a few mm), where the model was up to
-        // 140 mm off.
+        // All within 12 mm, where the model was up to 140 mm off: the turn's 3 degree steps
+        // leave up to 1.5 degrees, and the ray markers keep the turn's places along their
+        // rays (a 10 mm sigma against the depth's 90 mm).
         for &i in arm.iter() {
             let e = markers[i].distance(truth[i]);
             assert!(e < 12.0, "marker {i}: {e} mm");

@@ -515,6 +515,18 @@ mod tests {
         assert!(found.is_none_or(|f| f.inliers < 4), "{found:?}");
     }
 
+    /// A camera's ray through `p`, its measured depth 200 mm either way.
+    fn ray(p: Vec3) -> Ray {
+        let camera = Vec3::new(0.0, 1800.0, 2500.0);
+        let d = p.distance(camera);
+        Ray {
+            origin: camera,
+            direction: (p - camera) / d,
+            near_mm: d - 200.0,
+            far_mm: d + 200.0,
+        }
+    }
+
     #[test]
     fn a_hinged_segment_turns_to_the_rays_of_its_other_markers_and_only_with_enough_of_them() {
         // A 4-marker template: two ends on the hinge, two others 60 and 90 mm off its line.
@@ -530,16 +542,6 @@ mod tests {
             translation: Vec3::new(300.0, 1000.0, -200.0),
         };
         let at = template.map(|t| truth.apply(t));
-        let camera = Vec3::new(0.0, 1800.0, 2500.0);
-        let ray = |p: Vec3| {
-            let d = p.distance(camera);
-            Ray {
-                origin: camera,
-                direction: (p - camera) / d,
-                near_mm: d - 200.0,
-                far_mm: d + 200.0,
-            }
-        };
         let ends = [(template[0], at[0]), (template[1], at[1])];
         // The prior: the truth turned 100 degrees about the hinge.
         let turn = Quat::from_axis_angle((at[1] - at[0]).normalize(), 100f32.to_radians());
@@ -610,16 +612,7 @@ mod tests {
         // The model turned it 150 degrees about the line 0-1: nearer the mirror match.
         let turn = Quat::from_axis_angle((at[1] - at[0]).normalize(), 150f32.to_radians());
         let predicted = at.map(|p| at[0] + turn * (p - at[0]));
-        let camera = Vec3::new(0.0, 1800.0, 2500.0);
-        let rays = [at[3], at[4]].map(|p| {
-            let d = p.distance(camera);
-            Ray {
-                origin: camera,
-                direction: (p - camera) / d,
-                near_mm: d - 200.0,
-                far_mm: d + 200.0,
-            }
-        });
+        let rays = [at[3], at[4]].map(ray);
         let run = |rays: &[Ray]| {
             match_segment(
                 &template,
