@@ -926,21 +926,12 @@ impl Refiner {
                 }
             }
             // The rays passing within the gate of the segment's places.
-            let mut rays = [segment::Ray {
-                origin: Vec3::ZERO,
-                direction: Vec3::Z,
-                near_mm: 0.0,
-                far_mm: 0.0,
-            }; MATCH_RAYS];
-            let mut n_rays = 0;
+            let mut rays: HVec<segment::Ray, MATCH_RAYS> = HVec::new();
             for r in &self.rays {
-                let near = predicted[..m].iter().any(|p| {
-                    let rel = *p - r.origin;
-                    (rel - r.direction * rel.dot(r.direction)).length_squared() < gate2
-                });
-                if near && n_rays < MATCH_RAYS {
-                    rays[n_rays] = *r;
-                    n_rays += 1;
+                let gate = c.segment_match_gate_mm;
+                if predicted[..m].iter().any(|p| r.off_line_mm(*p) < gate) {
+                    // Past MATCH_RAYS the rest are left out.
+                    let _ = rays.push(*r);
                 }
             }
             let Some(found) = segment::match_segment(
@@ -952,7 +943,7 @@ impl Refiner {
                 c.segment_residual_mm,
                 c.segment_match_gate_mm,
                 (0.8, 1.25),
-                &rays[..n_rays],
+                &rays,
                 c.segment_match_ray_gate_mm,
             ) else {
                 continue;

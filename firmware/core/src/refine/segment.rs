@@ -264,10 +264,14 @@ pub struct Ray {
 impl Ray {
     /// How far `p` is from the ray, mm; `None` where `p` is outside the measured depths.
     pub fn off_ray_mm(&self, p: Vec3) -> Option<f32> {
+        let along = (p - self.origin).dot(self.direction);
+        (along >= self.near_mm && along <= self.far_mm).then(|| self.off_line_mm(p))
+    }
+
+    /// How far `p` is from the ray's whole line, whatever the depth, mm.
+    pub fn off_line_mm(&self, p: Vec3) -> f32 {
         let rel = p - self.origin;
-        let along = rel.dot(self.direction);
-        (along >= self.near_mm && along <= self.far_mm)
-            .then(|| (rel - self.direction * along).length())
+        (rel - self.direction * rel.dot(self.direction)).length()
     }
 }
 
@@ -336,9 +340,7 @@ pub fn hinge_fit(
     let mut near = [0u16; 256];
     let mut n_near = 0;
     for (k, r) in rays.iter().enumerate().take(near.len()) {
-        let rel = pm - r.origin;
-        let along = rel.dot(r.direction);
-        if (rel - r.direction * along).length() < reach {
+        if r.off_line_mm(pm) < reach {
             near[n_near] = k as u16;
             n_near += 1;
         }
