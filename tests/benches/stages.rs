@@ -130,12 +130,12 @@ fn main() {
     });
     let centroid = pts.iter().map(|p| p.position_world_mm).sum::<Vec3>() / pts.len().max(1) as f32;
     let mut refiner = Box::new(Refiner::new(RefineConfig::default()));
-    let mut refined = (0, 0);
+    let mut refined = (0, 0, 0);
     timings.push(time("refine: triangulate + label + carry", 2000, || {
         let mut m = stand_in;
         let mut j = [centroid; JOINT_COUNT];
         let s = refiner.refine(pts, &centres, &mut m, &mut j, false);
-        refined = (s.triangulated, s.labelled);
+        refined = (s.triangulated, s.single_camera, s.labelled);
     }));
     // The same without the segments' shape matches and fits (`segment_min_markers` and
     // `segment_match_min` 0: session 42's stage), for the ratio.
@@ -149,18 +149,14 @@ fn main() {
         let mut j = [centroid; JOINT_COUNT];
         plain.refine(pts, &centres, &mut m, &mut j, false)
     }));
-    // The same with session 43's segment steps (no rays in the shape matches, no hinge
-    // turns, its match tolerance), for the ratio.
+    // The same without the near single-camera points (`single_camera_sigma_max_mm` 0:
+    // session 44's stage), for the ratio.
     let mut before = Box::new(Refiner::new(RefineConfig {
-        segment_hinge_gate_mm: 0.0,
-        segment_match_ray_gate_mm: 0.0,
-        segment_match_ray_min: 0,
-        segment_match_tolerance_mm: 8.0,
-        segment_match_share: 0.08,
+        single_camera_sigma_max_mm: 0.0,
         ..RefineConfig::default()
     }));
     timings.push(time(
-        "refine: the same with session 43's segment steps",
+        "refine: the same without near single-camera points (session 44's)",
         2000,
         || {
             let mut m = stand_in;
@@ -258,11 +254,12 @@ fn main() {
     ));
 
     println!(
-        "four 848x480 frame pairs, {} observations, {} cloud points ({} triangulated, {} labelled)\n",
+        "four 848x480 frame pairs, {} observations, {} cloud points ({} triangulated, {} near single-camera, {} labelled)\n",
         obs.len(),
         cloud.len(),
         refined.0,
-        refined.1
+        refined.1,
+        refined.2
     );
     println!("| stage | median (us) | p90 (us) | calls |");
     println!("|---|---:|---:|---:|");

@@ -66,6 +66,7 @@ pub fn dropped_cameras(dir: &Path, samples: usize) -> Result<Option<Vec<u8>>, St
 pub struct RefineTotals {
     pub samples: usize,
     pub triangulated: u64,
+    pub single_camera: u64,
     pub labelled: u64,
     pub tracked: u64,
     pub ray_tracked: u64,
@@ -137,6 +138,7 @@ pub fn refine_predictions(
         totals.segments_with_rays += u64::from(s.segments_with_rays);
         totals.segment_dropped += u64::from(s.segment_dropped);
         totals.triangulated += u64::from(s.triangulated);
+        totals.single_camera += u64::from(s.single_camera);
         totals.labelled += u64::from(s.labelled);
         totals.overflowed += u64::from(s.overflowed);
         out_m.push(m);

@@ -11,6 +11,11 @@
 //!    closest approach of their rays; a pair whose rays pass within `ray_gate_mm` and whose
 //!    meeting point lies within `depth_gate_sigmas` depth standard deviations of both
 //!    measured distances is a candidate; candidates are taken closest-first, each point once.
+//!    A single-camera point left over whose depth error is at most
+//!    `single_camera_sigma_max_mm` (a camera within 1.45 m at the default: a subject near the edge
+//!    of the volume, where the cameras on either side no longer see it) joins them as a
+//!    measured marker of its own; those that no marker takes in steps 2-6 are rays again
+//!    for the steps after.
 //! 2. **Label**: the model's predicted markers and the triangulated points are paired
 //!    cheapest-first within `label_gate_mm` of each other (each once); a labelled marker
 //!    takes its triangulated position. The cost of a pairing is its distance plus
@@ -188,6 +193,9 @@ pub struct RefineConfig {
     pub segment_hinge_sigma_mm: f32,
     /// The turn must put at least this many (and one) of the other markers on rays.
     pub segment_hinge_min_rays: u8,
+    /// A single-camera point no pair took whose depth error (standard deviation) is at
+    /// most this joins the triangulated points as one measured marker (0: off), mm.
+    pub single_camera_sigma_max_mm: f32,
 }
 
 impl Default for RefineConfig {
@@ -230,6 +238,7 @@ impl Default for RefineConfig {
             segment_match_ray_min: 2,
             segment_hinge_sigma_mm: 10.0,
             segment_hinge_min_rays: 2,
+            single_camera_sigma_max_mm: 40.0,
         }
     }
 }
@@ -292,6 +301,10 @@ impl RefineConfig {
                 "segment_hinge_prior_mm_per_rad",
                 self.segment_hinge_prior_mm_per_rad,
             ),
+            (
+                "single_camera_sigma_max_mm",
+                self.single_camera_sigma_max_mm,
+            ),
         ];
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -313,7 +326,10 @@ impl RefineConfig {
 pub struct RefineStats {
     /// Markers placed by two cameras' rays.
     pub triangulated: u16,
-    /// Of those, paired with a predicted marker (tracked ones included).
+    /// Single-camera points near enough their camera to stand as measured markers beside
+    /// them (`single_camera_sigma_max_mm`).
+    pub single_camera: u16,
+    /// Of both, paired with a predicted marker (tracked ones included).
     pub labelled: u16,
     /// Of the labelled, kept from the last frame set by tracking.
     pub tracked: u16,
@@ -331,7 +347,8 @@ pub struct RefineStats {
     pub overflowed: u32,
 }
 
-/// A triangulated marker: the meeting point of two cameras' rays.
+/// A measured marker: the meeting point of two cameras' rays, or a single camera's point
+/// near enough it (`camera_mask` then has one bit).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Triangulated {
     pub position_world_mm: Vec3,
@@ -378,6 +395,12 @@ pub struct Refiner {
     last_measured: [bool; MARKER_COUNT],
     before: [Vec3; MARKER_COUNT],
     before_measured: [bool; MARKER_COUNT],
+    /// Triangulated points from `first_single` on are single-camera points
+    /// (`single_camera_sigma_max_mm`), `single_cloud[k]` the cloud index of point `k`.
+    first_single: usize,
+    single_cloud: [u16; MAX_TRIANGULATED],
+    /// The single-camera points left unlabelled have been handed back to the ray steps.
+    singles_released: bool,
 }
 
 /// The [`VISIBILITY`] column of a camera at `camera_world_mm` seen from a body at `hips`
@@ -498,6 +521,9 @@ impl Refiner {
             last_measured: [false; MARKER_COUNT],
             before: [Vec3::ZERO; MARKER_COUNT],
             before_measured: [false; MARKER_COUNT],
+            first_single: 0,
+            single_cloud: [0; MAX_TRIANGULATED],
+            singles_released: false,
         }
     }
 
@@ -509,8 +535,8 @@ impl Refiner {
     }
 
     /// The cameras that measured marker `i` in the last call: the two whose rays met at it,
-    /// or the one whose ray tracking placed it on; `None` for a marker the model and the
-    /// field placed.
+    /// the one whose near point it took (`single_camera_sigma_max_mm`), or the one whose
+    /// ray tracking placed it on; `None` for a marker the model and the field placed.
     pub fn measured_by(&self, marker: usize) -> Option<u8> {
         if let Some(t) = self.label_of(marker) {
             return Some(t.camera_mask);
@@ -532,7 +558,8 @@ impl Refiner {
         })
     }
 
-    /// The triangulated markers of the last [`Self::refine`] call.
+    /// The triangulated markers of the last [`Self::refine`] call, then the near
+    /// single-camera points that joined them (one bit in their masks).
     pub fn triangulated(&self) -> &[Triangulated] {
         &self.triangulated
     }
@@ -624,7 +651,34 @@ impl Refiner {
             self.used[a] = true;
             self.used[b] = true;
         }
-        stats.triangulated = self.triangulated.len() as u16;
+        self.first_single = self.triangulated.len();
+        self.singles_released = false;
+        if self.config.single_camera_sigma_max_mm > 0.0 {
+            for (k, p) in cloud[..n].iter().enumerate() {
+                if self.used[k] {
+                    continue;
+                }
+                let Some((_, _, _, measured)) = ray(p) else {
+                    continue;
+                };
+                if self.depth_sigma_mm(measured) > self.config.single_camera_sigma_max_mm {
+                    continue;
+                }
+                let index = self.triangulated.len();
+                let point = Triangulated {
+                    position_world_mm: p.position_world_mm,
+                    camera_mask: p.camera_mask,
+                };
+                if self.triangulated.push(point).is_err() {
+                    stats.overflowed += 1;
+                    continue;
+                }
+                self.single_cloud[index] = k as u16;
+                self.used[k] = true;
+            }
+        }
+        stats.triangulated = self.first_single as u16;
+        stats.single_camera = (self.triangulated.len() - self.first_single) as u16;
         stats
     }
 
@@ -687,6 +741,7 @@ impl Refiner {
                 self.place(markers);
             }
         }
+        self.release_singles();
         if self.config.segment_rays {
             stats.ray_tracked =
                 self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
@@ -1305,6 +1360,13 @@ impl Refiner {
     fn label_round(&mut self, current: &[Vec3; MARKER_COUNT], gate_mm: f32) -> u16 {
         self.pairings.clear();
         let mut point_taken = [false; MAX_TRIANGULATED];
+        if self.singles_released {
+            // A single-camera point a ray step took since is not a label's any more.
+            let labelled = self.labelled_points();
+            for k in self.first_single..self.triangulated.len() {
+                point_taken[k] = self.used[self.single_cloud[k] as usize] && !labelled[k];
+            }
+        }
         for i in 0..MARKER_COUNT {
             match self.label[i] {
                 Some(k) if self.fixed[i] => point_taken[k as usize] = true,
@@ -1334,6 +1396,29 @@ impl Refiner {
             self.label[p.marker as usize] = Some(p.point);
         }
         self.labelled_count()
+    }
+
+    /// The single-camera points no marker is labelled with go back to the ray steps.
+    fn release_singles(&mut self) {
+        let labelled = self.labelled_points();
+        for (k, l) in labelled
+            .iter()
+            .enumerate()
+            .take(self.triangulated.len())
+            .skip(self.first_single)
+        {
+            self.used[self.single_cloud[k] as usize] = *l;
+        }
+        self.singles_released = true;
+    }
+
+    /// Per triangulated point: some marker is labelled with it.
+    fn labelled_points(&self) -> [bool; MAX_TRIANGULATED] {
+        let mut labelled = [false; MAX_TRIANGULATED];
+        for k in self.label.iter().flatten() {
+            labelled[*k as usize] = true;
+        }
+        labelled
     }
 
     /// Markers labelled with a triangulated point now.
@@ -2043,6 +2128,100 @@ mod tests {
     }
 
     #[test]
+    fn a_segment_near_one_camera_is_measured_by_that_camera_alone() {
+        // The hips 1.1 m from camera 0, which alone sees four of their markers (depths a few
+        // mm off: the depth error there is 16.7 x 1.1^2 + 5 = 25 mm); the model put them
+        // 45 mm off.
+        let pose = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::Y, 0.4),
+            scale: 1.0,
+            translation: Vec3::new(50.0, 1050.0, 1150.0),
+        };
+        let truth: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        let hips: HVec<usize, 8> = segment_members(joint::HIPS).collect();
+        assert!(hips.len() >= 5);
+        let o = centres()[0].unwrap_or(Vec3::ZERO);
+        assert!(hips.iter().all(|&i| truth[i].distance(o) < 1300.0));
+        let mut cloud: HVec<CloudPoint, 8> = HVec::new();
+        for (&i, e) in hips.iter().zip([3.0, -2.0, 4.0, -3.0]) {
+            let _ = cloud.push(seen(0, truth[i], e));
+        }
+        let offset = Vec3::new(30.0, -20.0, 25.0);
+        let run = |config: RefineConfig| {
+            let mut markers = truth.map(|m| m + offset);
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            let mut r = Refiner::new(config);
+            let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+            (s, markers, r)
+        };
+        let (s, markers, r) = run(RefineConfig::default());
+        assert_eq!(
+            (s.triangulated, s.single_camera, s.labelled, s.segments),
+            (0, 4, 4, 1),
+            "{s:?}"
+        );
+        for &i in &hips[..4] {
+            assert_eq!(r.measured_by(i), Some(1));
+        }
+        // Every marker of the segment, the unseen ones too, within a few mm.
+        for &i in hips.iter() {
+            let e = markers[i].distance(truth[i]);
+            assert!(e < 8.0, "marker {i}: {e} mm");
+        }
+        // Without the near points nothing is measured and nothing moves.
+        let (s, markers, _) = run(RefineConfig {
+            single_camera_sigma_max_mm: 0.0,
+            ..RefineConfig::default()
+        });
+        assert_eq!((s.single_camera, s.labelled), (0, 0));
+        for &i in hips.iter() {
+            assert!((markers[i].distance(truth[i]) - offset.length()).abs() < 1e-3);
+        }
+        // A camera farther than the depth error allows is not taken alone.
+        let far = [seen(2, truth[hips[0]], 0.0)];
+        let mut markers = truth.map(|m| m + offset);
+        let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+        let s = Refiner::new(RefineConfig::default()).refine(
+            &far,
+            &centres(),
+            &mut markers,
+            &mut joints,
+            false,
+        );
+        assert_eq!((s.single_camera, s.labelled), (0, 0));
+    }
+
+    #[test]
+    fn a_near_single_camera_point_no_marker_takes_is_left_to_ray_tracking() {
+        // Measured by cameras 0 and 1 in one set; in the next camera 0 alone sees it, 1.1 m
+        // away and 45 mm too far along its ray (beyond the track gate), and the model puts it
+        // 200 mm off (beyond the label gate): tracking places it on the ray.
+        let a = Vec3::new(0.0, 1000.0, 1200.0);
+        let mut joints = [Vec3::new(0.0, 950.0, 0.0); JOINT_COUNT];
+        let mut m = [Vec3::new(0.0, 5000.0, 0.0); MARKER_COUNT];
+        m[0] = a + Vec3::new(30.0, 0.0, 0.0);
+        let mut r = Refiner::new(RefineConfig::default());
+        let s = r.refine(
+            &[seen(0, a, 10.0), seen(1, a, -20.0)],
+            &centres(),
+            &mut m,
+            &mut joints,
+            false,
+        );
+        assert_eq!((s.triangulated, s.labelled), (1, 1));
+        m[0] = a + Vec3::new(0.0, 200.0, 0.0);
+        let s = r.refine(&[seen(0, a, 45.0)], &centres(), &mut m, &mut joints, true);
+        assert_eq!(
+            (s.single_camera, s.labelled, s.ray_tracked),
+            (1, 0, 1),
+            "{s:?}"
+        );
+        assert_eq!(r.measured_by(0), Some(1));
+        assert!(m[0].distance(a) < 12.0, "{} mm", m[0].distance(a));
+    }
+
+    #[test]
     fn bad_configuration_is_named() {
         let c = RefineConfig {
             label_gate_mm: -1.0,
@@ -2094,6 +2273,13 @@ mod tests {
                     ..RefineConfig::default()
                 },
                 "segment_match_ray_gate_mm",
+            ),
+            (
+                RefineConfig {
+                    single_camera_sigma_max_mm: -1.0,
+                    ..RefineConfig::default()
+                },
+                "single_camera_sigma_max_mm",
             ),
         ] {
             assert_eq!(c.validate(), Err(RefineConfigError::NotPositive(name)));

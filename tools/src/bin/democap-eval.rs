@@ -155,10 +155,11 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
             refined.save(&out).map_err(|e| (73, e))?;
             let n = totals.samples.max(1) as f64;
             eprintln!(
-                "refined {} samples into {}: {:.1} triangulated and {:.1} labelled markers per sample ({:.1} of them tracked), {:.1} placed on one camera's ray by tracking; {:.2} segments fitted ({:.2} matched by shape, {:.2} completed by rays, {:.2} labels dropped){}",
+                "refined {} samples into {}: {:.1} triangulated and {:.1} near single-camera points, {:.1} labelled markers per sample ({:.1} of them tracked), {:.1} placed on one camera's ray by tracking; {:.2} segments fitted ({:.2} matched by shape, {:.2} completed by rays, {:.2} labels dropped){}",
                 totals.samples,
                 out.display(),
                 totals.triangulated as f64 / n,
+                totals.single_camera as f64 / n,
                 totals.labelled as f64 / n,
                 totals.tracked as f64 / n,
                 totals.ray_tracked as f64 / n,
