@@ -126,9 +126,24 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
     let share = close as f64 / (truth.len() * MARKER_COUNT) as f64;
     assert!(share > 0.2, "{share:.3} of markers within 3 mm");
 
-    // With every camera but one removed there is nothing to triangulate, and nothing moves.
+    // With every camera but one removed there is nothing to triangulate, and without the
+    // near single-camera points nothing moves.
     let only_camera_0 = vec![0b1110u8; truth.len()];
     let (same, totals) = refine_predictions(
+        &truth,
+        &pred,
+        Some(&only_camera_0),
+        &centres,
+        RefineConfig {
+            single_camera_sigma_max_mm: 0.0,
+            ..RefineConfig::default()
+        },
+    )
+    .unwrap();
+    assert_eq!((totals.triangulated, totals.single_camera), (0, 0));
+    assert_eq!(same.markers, pred.markers);
+    assert_eq!(same.joints, pred.joints);
+    let (near, totals) = refine_predictions(
         &truth,
         &pred,
         Some(&only_camera_0),
@@ -136,9 +151,18 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
         RefineConfig::default(),
     )
     .unwrap();
+    let alone = evaluate("camera 0 alone", &truth, &near).unwrap();
+    eprintln!(
+        "camera 0 alone: {totals:?}, markers {:.1} mm",
+        alone.markers.as_ref().unwrap().mean_mm
+    );
+    // Camera 0's points near it are measured markers alone, and bring their segments in.
     assert_eq!(totals.triangulated, 0);
-    assert_eq!(same.markers, pred.markers);
-    assert_eq!(same.joints, pred.joints);
+    assert!(
+        totals.single_camera > 0 && totals.labelled > 0,
+        "{totals:?}"
+    );
+    assert!(alone.markers.as_ref().unwrap().mean_mm < mb);
 
     // The tables the refinement is built with, counted on this split: shares between 0 and
     // 1, a front marker seen from in front far more often than from behind, body distances
