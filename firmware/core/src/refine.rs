@@ -47,7 +47,11 @@
 //!    markers takes its template ([`MARKER_TEMPLATE_MM`]) by a similarity fit, which
 //!    places its other markers and the joints fixed on it ([`SEGMENT_JOINTS`]); a marker
 //!    far off its fitted place loses its label. Ray tracking runs before this step
-//!    (`segment_rays`), so its markers count as measured.
+//!    (`segment_rays`), so its markers count as measured. A fit takes the markers measured
+//!    on one camera's ray (near single-camera points, ray-tracked markers) as rays, not
+//!    points (`segment_fit_ray_rounds`): each round moves them along their rays to their
+//!    places in the last fit (weighed against the measured distance) and fits again, so
+//!    their depth errors do not fail the fit, and the fit leaves them on their rays.
 //!    A segment measured in one or two markers is completed with the single-camera rays
 //!    passing near its other markers' places (`segment_ray_gate_mm`) and fitted when that
 //!    makes three; one measured in exactly two is first turned about them to the turn that
@@ -196,6 +200,15 @@ pub struct RefineConfig {
     /// A single-camera point no pair took whose depth error (standard deviation) is at
     /// most this joins the triangulated points as one measured marker (0: off), mm.
     pub single_camera_sigma_max_mm: f32,
+    /// Rounds of each segment fit that take its markers measured on one camera's ray (near
+    /// single-camera points; with `segment_rays`, ray-tracked markers) as rays, not points:
+    /// each round moves them along their rays to their places in the last fit and fits
+    /// again. Such a marker's residual is then its distance from its ray's point there, and
+    /// a place more than `depth_gate_sigmas` depth errors from the distance it was measured
+    /// (or ray tracking put it) at fails (0: they are points).
+    pub segment_fit_ray_rounds: u8,
+    /// How far a fit's place may be off along such a ray, standard deviation, mm.
+    pub segment_fit_ray_sigma_mm: f32,
 }
 
 impl Default for RefineConfig {
@@ -239,6 +252,8 @@ impl Default for RefineConfig {
             segment_hinge_sigma_mm: 10.0,
             segment_hinge_min_rays: 2,
             single_camera_sigma_max_mm: 40.0,
+            segment_fit_ray_rounds: 3,
+            segment_fit_ray_sigma_mm: 5.0,
         }
     }
 }
@@ -258,6 +273,23 @@ impl core::fmt::Display for RefineConfigError {
 }
 
 impl RefineConfig {
+    /// The depth error (standard deviation) of a single camera's point at `distance_mm`.
+    fn depth_sigma_mm(&self, distance_mm: f32) -> f32 {
+        let m = distance_mm / 1000.0;
+        self.depth_sigma_at_1m_mm * m * m + self.depth_sigma_floor_mm
+    }
+
+    /// The point of a single-camera `ray` (from [`ray_of`]) for a marker expected at
+    /// `place`: across the ray where the ray is, along it the measured distance and the
+    /// place's, weighed by the depth error and `sigma_mm`.
+    fn on_ray(&self, ray: (usize, Vec3, Vec3, f32), place: Vec3, sigma_mm: f32) -> Vec3 {
+        let (_, o, u, measured) = ray;
+        let prior_w = 1.0 / (sigma_mm * sigma_mm);
+        let sigma = self.depth_sigma_mm(measured);
+        let depth_w = 1.0 / (sigma * sigma);
+        o + u * (((place - o).dot(u) * prior_w + measured * depth_w) / (prior_w + depth_w))
+    }
+
     pub fn validate(&self) -> Result<(), RefineConfigError> {
         let positive = [
             ("ray_gate_mm", self.ray_gate_mm),
@@ -279,6 +311,7 @@ impl RefineConfig {
             ("segment_ray_residual_mm", self.segment_ray_residual_mm),
             ("segment_pass_gate_mm", self.segment_pass_gate_mm),
             ("segment_hinge_sigma_mm", self.segment_hinge_sigma_mm),
+            ("segment_fit_ray_sigma_mm", self.segment_fit_ray_sigma_mm),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -574,8 +607,7 @@ impl Refiner {
     }
 
     fn depth_sigma_mm(&self, distance_mm: f32) -> f32 {
-        let m = distance_mm / 1000.0;
-        self.config.depth_sigma_at_1m_mm * m * m + self.config.depth_sigma_floor_mm
+        self.config.depth_sigma_mm(distance_mm)
     }
 
     /// Step 1: the meeting points of pairs of rays (`camera_centres_world_mm[c]` is camera
@@ -925,15 +957,37 @@ impl Refiner {
         left_out
     }
 
-    /// The point of a single-camera `ray` (from [`ray_of`]) for a marker expected at
-    /// `place`: across the ray where the ray is, along it the measured distance and the
-    /// place's, weighed by the depth error and `sigma_mm`.
+    /// [`RefineConfig::on_ray`] with this refiner's settings.
     fn on_ray(&self, ray: (usize, Vec3, Vec3, f32), place: Vec3, sigma_mm: f32) -> Vec3 {
-        let (_, o, u, measured) = ray;
-        let prior_w = 1.0 / (sigma_mm * sigma_mm);
-        let sigma = self.depth_sigma_mm(measured);
-        let depth_w = 1.0 / (sigma * sigma);
-        o + u * (((place - o).dot(u) * prior_w + measured * depth_w) / (prior_w + depth_w))
+        self.config.on_ray(ray, place, sigma_mm)
+    }
+
+    /// The ray marker `i` was measured on, for the fits' rounds: the ray of its near
+    /// single-camera point, or (`segment_rays`) the ray ray tracking put it on, with the
+    /// distance it put it at; `None` for a triangulated or unmeasured marker.
+    fn measured_ray(
+        &self,
+        i: usize,
+        markers: &[Vec3; MARKER_COUNT],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+    ) -> Option<(usize, Vec3, Vec3, f32)> {
+        let (position_world_mm, camera_mask) = match self.label[i] {
+            Some(k) if k as usize >= self.first_single => {
+                let t = self.triangulated[k as usize];
+                (t.position_world_mm, t.camera_mask)
+            }
+            Some(_) => return None,
+            None if self.config.segment_rays && self.ray_mask[i] != 0 => {
+                (markers[i], self.ray_mask[i])
+            }
+            None => return None,
+        };
+        let point = CloudPoint {
+            position_world_mm,
+            camera_mask,
+            observation_count: 1,
+        };
+        ray_of(&point, camera_centres_world_mm)
     }
 
     /// Each segment matched by shape to the triangulated points near its markers: a match of
@@ -1054,6 +1108,29 @@ impl Refiner {
                 None if self.config.segment_rays && self.ray_mask[i] != 0 => Some(markers[i]),
                 None => None,
             });
+        // The markers measured on one camera's ray, which the fits' rounds take as rays.
+        let cfg = self.config;
+        let rays: [Option<(usize, Vec3, Vec3, f32)>; MARKER_COUNT] = core::array::from_fn(|i| {
+            (cfg.segment_fit_ray_rounds > 0)
+                .then(|| self.measured_ray(i, markers, camera_centres_world_mm))
+                .flatten()
+        });
+        // Where a fit's `place` for marker `i` measured at `at` is measured: on its ray near
+        // that place, or `at`.
+        let toward = |i: usize, place: Vec3, at: Vec3| -> Vec3 {
+            rays[i].map_or(at, |r| cfg.on_ray(r, place, cfg.segment_fit_ray_sigma_mm))
+        };
+        let residual = |i: usize, place: Vec3, at: Vec3| -> f32 {
+            match rays[i] {
+                Some((_, o, u, d))
+                    if ((place - o).dot(u) - d).abs()
+                        > cfg.depth_gate_sigmas * cfg.depth_sigma_mm(d) =>
+                {
+                    f32::INFINITY
+                }
+                _ => place.distance(toward(i, place, at)),
+            }
+        };
         let mut fits = [None; JOINT_COUNT];
         for (segment, fit_slot) in fits.iter_mut().enumerate() {
             let mut excluded = None;
@@ -1065,17 +1142,29 @@ impl Refiner {
                     break;
                 }
                 let pairs = members.clone().map(|(_, t, at)| (t, at));
-                let Some(fit) = segment::fit_similarity(pairs, self.config.segment_scale) else {
+                let Some(mut fit) = segment::fit_similarity(pairs, cfg.segment_scale) else {
                     break;
                 };
+                if members.clone().any(|(i, _, _)| rays[i].is_some()) {
+                    for _round in 0..cfg.segment_fit_ray_rounds {
+                        let last = fit;
+                        let pairs = members
+                            .clone()
+                            .map(|(i, t, at)| (t, toward(i, last.apply(t), at)));
+                        match segment::fit_similarity(pairs, cfg.segment_scale) {
+                            Some(f) => fit = f,
+                            None => break,
+                        }
+                    }
+                }
                 let mut worst = (0.0f32, 0usize);
                 for (i, t, at) in members {
-                    let r = fit.apply(t).distance(at);
+                    let r = residual(i, fit.apply(t), at);
                     if r > worst.0 {
                         worst = (r, i);
                     }
                 }
-                if worst.0 <= self.config.segment_residual_mm {
+                if worst.0 <= cfg.segment_residual_mm {
                     *fit_slot = Some(fit);
                     break;
                 }
@@ -1083,6 +1172,16 @@ impl Refiner {
                     break;
                 }
                 excluded = Some(worst.1);
+            }
+            // The ray markers of a fit where it measures them, on their rays.
+            if let Some(fit) = *fit_slot {
+                for i in segment_members(segment).filter(|&i| excluded != Some(i)) {
+                    if let (Some(_), Some(at)) = (rays[i], measured[i]) {
+                        let place = toward(i, fit.apply(Vec3::from(MARKER_TEMPLATE_MM[i])), at);
+                        measured[i] = Some(place);
+                        markers[i] = place;
+                    }
+                }
             }
             if let (Some(_), Some(i)) = (*fit_slot, excluded) {
                 self.label[i] = None;
@@ -2119,6 +2218,14 @@ mod tests {
         // Across the ray exact, along it mostly the track's (sigma 10 mm against the depth's
         // 16.7 x 2.2^2 + 5 = 86 mm at this distance).
         assert!(m[0].distance(a) < 5.0, "{} mm", m[0].distance(a));
+        // The segment fits take it as camera 1's ray, at the distance tracking put it.
+        let Some((camera, o, u, distance)) = r.measured_ray(0, &m, &centres()) else {
+            panic!("no ray for a ray-tracked marker");
+        };
+        assert_eq!(camera, 1);
+        assert!((o + u * distance).distance(m[0]) < 1e-2);
+        assert!((u.dot((a - o).normalize()) - 1.0).abs() < 1e-6);
+        assert_eq!(r.measured_ray(1, &m, &centres()), None);
         // Without the track the ray is not used, and the marker stays where the model put it.
         m[0] = a + Vec3::new(0.0, 50.0, 0.0);
         let s = r.refine(&one, &centres(), &mut m, &mut joints, false);
@@ -2190,6 +2297,69 @@ mod tests {
             false,
         );
         assert_eq!((s.single_camera, s.labelled), (0, 0));
+    }
+
+    #[test]
+    fn a_fit_takes_single_camera_markers_as_rays_and_places_them_on_their_rays() {
+        // The hips 1.1 m from camera 0, which alone sees five of their markers, each 20-25 mm
+        // off along its ray (about the depth error there, 25 mm): no similarity fits those
+        // points within 10 mm, but the rays are exact across.
+        let pose = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::Y, 0.4),
+            scale: 1.0,
+            translation: Vec3::new(50.0, 1050.0, 1150.0),
+        };
+        let truth: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        let hips: HVec<usize, 8> = segment_members(joint::HIPS).collect();
+        let mut cloud: HVec<CloudPoint, 8> = HVec::new();
+        for (&i, e) in hips.iter().zip([22.0, -25.0, 20.0, -22.0, 24.0]) {
+            let _ = cloud.push(seen(0, truth[i], e));
+        }
+        let run = |config: RefineConfig| {
+            // The other segments' templates overlap the hips': their markers far away.
+            let mut markers: [Vec3; MARKER_COUNT] = core::array::from_fn(|k| {
+                if MARKER_SEGMENT[k] as usize == joint::HIPS {
+                    truth[k] + Vec3::new(30.0, -20.0, 25.0)
+                } else {
+                    Vec3::new(0.0, 5000.0, 0.0)
+                }
+            });
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            let mut r = Refiner::new(config);
+            let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+            (s, markers)
+        };
+        let (s, markers) = run(RefineConfig::default());
+        assert_eq!(
+            (s.single_camera, s.labelled, s.segments),
+            (5, 5, 1),
+            "{s:?}"
+        );
+        let o = centres()[0].unwrap_or(Vec3::ZERO);
+        for &i in hips.iter() {
+            let e = markers[i].distance(truth[i]);
+            assert!(e < 12.0, "marker {i}: {e} mm");
+        }
+        for &i in &hips[..5] {
+            let u = (truth[i] - o).normalize();
+            let rel = markers[i] - o;
+            assert!(
+                (rel - u * rel.dot(u)).length() < 0.1,
+                "marker {i} off its ray"
+            );
+        }
+        // As points, the fit fails (and drops a label): the markers keep their depth errors.
+        let (s, markers) = run(RefineConfig {
+            segment_fit_ray_rounds: 0,
+            ..RefineConfig::default()
+        });
+        assert_eq!(s.segments, 0, "{s:?}");
+        assert!(
+            hips[..5]
+                .iter()
+                .any(|&i| markers[i].distance(truth[i]) > 19.0)
+        );
     }
 
     #[test]
@@ -2280,6 +2450,13 @@ mod tests {
                     ..RefineConfig::default()
                 },
                 "single_camera_sigma_max_mm",
+            ),
+            (
+                RefineConfig {
+                    segment_fit_ray_sigma_mm: 0.0,
+                    ..RefineConfig::default()
+                },
+                "segment_fit_ray_sigma_mm",
             ),
         ] {
             assert_eq!(c.validate(), Err(RefineConfigError::NotPositive(name)));
