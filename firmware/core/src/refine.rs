@@ -203,9 +203,11 @@ pub struct RefineConfig {
     /// Rounds of each segment fit that take its markers measured on one camera's ray (near
     /// single-camera points; with `segment_rays`, ray-tracked markers) as rays, not points:
     /// each round moves them along their rays to their places in the last fit and fits
-    /// again. Such a marker's residual is then its distance from its ray's point there, and
-    /// a place more than `depth_gate_sigmas` depth errors from the distance it was measured
-    /// (or ray tracking put it) at fails (0: they are points).
+    /// again, each moved between its place and its measured distance by their errors
+    /// (`segment_fit_ray_sigma_mm`; the depth error of a near point, tracking's for a
+    /// ray-tracked marker: `track_sigma_mm` weighed with the depth error). Such a marker's
+    /// residual is then its distance from its ray's point there, and a place more than
+    /// `depth_gate_sigmas` of those errors from that distance fails (0: they are points).
     pub segment_fit_ray_rounds: u8,
     /// How far a fit's place may be off along such a ray, standard deviation, mm.
     pub segment_fit_ray_sigma_mm: f32,
@@ -252,7 +254,7 @@ impl Default for RefineConfig {
             segment_hinge_sigma_mm: 10.0,
             segment_hinge_min_rays: 2,
             single_camera_sigma_max_mm: 40.0,
-            segment_fit_ray_rounds: 3,
+            segment_fit_ray_rounds: 5,
             segment_fit_ray_sigma_mm: 5.0,
         }
     }
@@ -514,6 +516,29 @@ fn ray_of(
     let v = point.position_world_mm - o;
     let len = v.length();
     (len > 1.0).then(|| (c, o, v / len, len))
+}
+
+/// A marker measured on one camera's ray, for the segment fits: the ray, the distance along
+/// it where it was measured, and that distance's error (standard deviation).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct MeasuredRay {
+    origin: Vec3,
+    direction: Vec3,
+    distance_mm: f32,
+    sigma_mm: f32,
+}
+
+impl MeasuredRay {
+    /// The point of the ray for a place `sigma_mm` off along it: across the ray where the ray
+    /// is, along it the place's distance and the measured one, weighed by their errors.
+    fn towards(&self, place: Vec3, sigma_mm: f32) -> Vec3 {
+        let prior_w = 1.0 / (sigma_mm * sigma_mm);
+        let measured_w = 1.0 / (self.sigma_mm * self.sigma_mm);
+        let along = (place - self.origin).dot(self.direction);
+        self.origin
+            + self.direction
+                * ((along * prior_w + self.distance_mm * measured_w) / (prior_w + measured_w))
+    }
 }
 
 /// Greedy assignment: sorts `pairings` cheapest first and keeps only those whose marker and
@@ -963,22 +988,24 @@ impl Refiner {
     }
 
     /// The ray marker `i` was measured on, for the fits' rounds: the ray of its near
-    /// single-camera point, or (`segment_rays`) the ray ray tracking put it on, with the
-    /// distance it put it at; `None` for a triangulated or unmeasured marker.
+    /// single-camera point, at its measured distance with the depth error there, or
+    /// (`segment_rays`) the ray ray tracking put it on, at the distance it put it at, whose
+    /// error is that of tracking's weighing (`track_sigma_mm` against the depth error);
+    /// `None` for a triangulated or unmeasured marker.
     fn measured_ray(
         &self,
         i: usize,
         markers: &[Vec3; MARKER_COUNT],
         camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
-    ) -> Option<(usize, Vec3, Vec3, f32)> {
-        let (position_world_mm, camera_mask) = match self.label[i] {
+    ) -> Option<MeasuredRay> {
+        let (position_world_mm, camera_mask, tracked) = match self.label[i] {
             Some(k) if k as usize >= self.first_single => {
                 let t = self.triangulated[k as usize];
-                (t.position_world_mm, t.camera_mask)
+                (t.position_world_mm, t.camera_mask, false)
             }
             Some(_) => return None,
             None if self.config.segment_rays && self.ray_mask[i] != 0 => {
-                (markers[i], self.ray_mask[i])
+                (markers[i], self.ray_mask[i], true)
             }
             None => return None,
         };
@@ -987,7 +1014,20 @@ impl Refiner {
             camera_mask,
             observation_count: 1,
         };
-        ray_of(&point, camera_centres_world_mm)
+        let (_, origin, direction, distance_mm) = ray_of(&point, camera_centres_world_mm)?;
+        let depth = self.depth_sigma_mm(distance_mm);
+        let track = self.config.track_sigma_mm;
+        let sigma_mm = if tracked {
+            1.0 / sqrt(1.0 / (track * track) + 1.0 / (depth * depth))
+        } else {
+            depth
+        };
+        Some(MeasuredRay {
+            origin,
+            direction,
+            distance_mm,
+            sigma_mm,
+        })
     }
 
     /// Each segment matched by shape to the triangulated points near its markers: a match of
@@ -1110,7 +1150,7 @@ impl Refiner {
             });
         // The markers measured on one camera's ray, which the fits' rounds take as rays.
         let cfg = self.config;
-        let rays: [Option<(usize, Vec3, Vec3, f32)>; MARKER_COUNT] = core::array::from_fn(|i| {
+        let rays: [Option<MeasuredRay>; MARKER_COUNT] = core::array::from_fn(|i| {
             (cfg.segment_fit_ray_rounds > 0)
                 .then(|| self.measured_ray(i, markers, camera_centres_world_mm))
                 .flatten()
@@ -1118,13 +1158,13 @@ impl Refiner {
         // Where a fit's `place` for marker `i` measured at `at` is measured: on its ray near
         // that place, or `at`.
         let toward = |i: usize, place: Vec3, at: Vec3| -> Vec3 {
-            rays[i].map_or(at, |r| cfg.on_ray(r, place, cfg.segment_fit_ray_sigma_mm))
+            rays[i].map_or(at, |r| r.towards(place, cfg.segment_fit_ray_sigma_mm))
         };
         let residual = |i: usize, place: Vec3, at: Vec3| -> f32 {
             match rays[i] {
-                Some((_, o, u, d))
-                    if ((place - o).dot(u) - d).abs()
-                        > cfg.depth_gate_sigmas * cfg.depth_sigma_mm(d) =>
+                Some(r)
+                    if ((place - r.origin).dot(r.direction) - r.distance_mm).abs()
+                        > cfg.depth_gate_sigmas * r.sigma_mm =>
                 {
                     f32::INFINITY
                 }
@@ -2218,13 +2258,19 @@ mod tests {
         // Across the ray exact, along it mostly the track's (sigma 10 mm against the depth's
         // 16.7 x 2.2^2 + 5 = 86 mm at this distance).
         assert!(m[0].distance(a) < 5.0, "{} mm", m[0].distance(a));
-        // The segment fits take it as camera 1's ray, at the distance tracking put it.
-        let Some((camera, o, u, distance)) = r.measured_ray(0, &m, &centres()) else {
+        // The segment fits take it as camera 1's ray, at the distance tracking put it, give or
+        // take tracking's error (under `track_sigma_mm`, which weighed most).
+        let Some(ray) = r.measured_ray(0, &m, &centres()) else {
             panic!("no ray for a ray-tracked marker");
         };
-        assert_eq!(camera, 1);
-        assert!((o + u * distance).distance(m[0]) < 1e-2);
-        assert!((u.dot((a - o).normalize()) - 1.0).abs() < 1e-6);
+        assert_eq!(Some(ray.origin), centres()[1]);
+        assert!((ray.origin + ray.direction * ray.distance_mm).distance(m[0]) < 1e-2);
+        assert!((ray.direction.dot((a - ray.origin).normalize()) - 1.0).abs() < 1e-6);
+        assert!(
+            ray.sigma_mm < 10.0 && ray.sigma_mm > 9.0,
+            "{}",
+            ray.sigma_mm
+        );
         assert_eq!(r.measured_ray(1, &m, &centres()), None);
         // Without the track the ray is not used, and the marker stays where the model put it.
         m[0] = a + Vec3::new(0.0, 50.0, 0.0);
