@@ -149,19 +149,35 @@ fn main() {
         let mut j = [centroid; JOINT_COUNT];
         plain.refine(pts, &centres, &mut m, &mut j, false)
     }));
-    // The same without the near single-camera points (`single_camera_sigma_max_mm` 0:
-    // session 44's stage), for the ratio.
+    // The same with session 44's steps (no near single-camera points, no rays in the
+    // segment fits: `single_camera_sigma_max_mm` and `segment_fit_ray_rounds` 0), for the
+    // ratio.
     let mut before = Box::new(Refiner::new(RefineConfig {
         single_camera_sigma_max_mm: 0.0,
+        segment_fit_ray_rounds: 0,
         ..RefineConfig::default()
     }));
     timings.push(time(
-        "refine: the same without near single-camera points (session 44's)",
+        "refine: the same with session 44's steps",
         2000,
         || {
             let mut m = stand_in;
             let mut j = [centroid; JOINT_COUNT];
             before.refine(pts, &centres, &mut m, &mut j, false)
+        },
+    ));
+    // The same without the rays in the segment fits (`segment_fit_ray_rounds` 0).
+    let mut points_only = Box::new(Refiner::new(RefineConfig {
+        segment_fit_ray_rounds: 0,
+        ..RefineConfig::default()
+    }));
+    timings.push(time(
+        "refine: the same, the fits without rays",
+        2000,
+        || {
+            let mut m = stand_in;
+            let mut j = [centroid; JOINT_COUNT];
+            points_only.refine(pts, &centres, &mut m, &mut j, false)
         },
     ));
     // The same cloud again and again, each call following the last: the tracks hold every

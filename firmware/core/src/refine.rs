@@ -1175,12 +1175,17 @@ impl Refiner {
         for (segment, fit_slot) in fits.iter_mut().enumerate() {
             let mut excluded = None;
             for _attempt in 0..2 {
-                let members = segment_members(segment)
-                    .filter(|&i| excluded != Some(i))
-                    .filter_map(|i| Some((i, Vec3::from(MARKER_TEMPLATE_MM[i]), measured[i]?)));
-                if members.clone().count() < min.max(3) {
+                // A segment's members: at most `segment::MAX_MEMBERS` (the tables' largest).
+                let gathered: HVec<(usize, Vec3, Vec3), { segment::MAX_MEMBERS }> =
+                    segment_members(segment)
+                        .filter(|&i| excluded != Some(i))
+                        .filter_map(|i| Some((i, Vec3::from(MARKER_TEMPLATE_MM[i]), measured[i]?)))
+                        .take(segment::MAX_MEMBERS)
+                        .collect();
+                if gathered.len() < min.max(3) {
                     break;
                 }
+                let members = gathered.iter().copied();
                 let pairs = members.clone().map(|(_, t, at)| (t, at));
                 let Some(mut fit) = segment::fit_similarity(pairs, cfg.segment_scale) else {
                     break;
@@ -1194,6 +1199,13 @@ impl Refiner {
                         match segment::fit_similarity(pairs, cfg.segment_scale) {
                             Some(f) => fit = f,
                             None => break,
+                        }
+                        // Settled: no place moved a tenth of a millimetre.
+                        if members
+                            .clone()
+                            .all(|(_, t, _)| fit.apply(t).distance_squared(last.apply(t)) < 0.01)
+                        {
+                            break;
                         }
                     }
                 }
