@@ -1,6 +1,6 @@
 //! The refinement with the cameras' rays runs in `democap run`'s loop: with it (the default)
 //! a solved frame set carries markers placed by two cameras' rays, named by those two
-//! cameras in the frame's camera masks; with `--no-refine` none are (the model's output goes
+//! cameras in the frame's camera masks (and some on a near camera's own point, named by it); with `--no-refine` none are (the model's output goes
 //! out as it is). Its accuracy is measured by `democap-eval refine` on the dataset splits
 //! (model/README.md), not here.
 
@@ -58,14 +58,22 @@ fn solved_frames_carry_markers_measured_by_two_cameras_unless_refinement_is_off(
     assert!(solved >= 10, "{solved} solved frames received");
     assert!(
         refined.measured_markers_per_set > 5.0,
-        "{} markers per set placed by two cameras' rays",
+        "{} markers per set placed on measured points",
         refined.measured_markers_per_set
     );
-    // Each of them names its two cameras on the wire (a marker the model placed near a
-    // merged two-camera cloud point may too, so at least as many).
+    // Those placed by two cameras' rays (not on a near camera's own point) each name their
+    // two cameras on the wire (a marker the model placed near a merged two-camera cloud
+    // point may too, so at least as many).
+    let single = refined.single_camera_markers_per_set;
+    assert!((0.0..=refined.measured_markers_per_set).contains(&single));
+    let by_two = refined.measured_markers_per_set - single;
     assert!(
-        two_camera_markers as f64 >= 0.9 * refined.measured_markers_per_set * solved as f64,
-        "{two_camera_markers} two-camera markers in {solved} frames"
+        by_two > 5.0,
+        "{by_two} markers per set placed by two cameras' rays"
+    );
+    assert!(
+        two_camera_markers as f64 >= 0.9 * by_two * solved as f64,
+        "{two_camera_markers} two-camera markers in {solved} frames ({single:.1} per set on one camera's near point)"
     );
 
     // Body segments fitted to measured markers (three or more on one segment).

@@ -68,9 +68,9 @@ pub struct Status {
     /// Frame sets the model solved / could not solve (empty cloud or a failed run).
     pub solved_frames: u64,
     pub not_solved_frames: u64,
-    /// Per solved frame set, on average: markers the refinement placed where two cameras'
-    /// rays meet, and body segments it fitted to measured markers (0 without the model or
-    /// with `--no-refine`).
+    /// Per solved frame set, on average: markers the refinement placed on measured points
+    /// (where two cameras' rays meet, or on a camera's own point near it), and body
+    /// segments it fitted to measured markers (0 without the model or with `--no-refine`).
     pub measured_markers_per_set: f64,
     pub segments_per_set: f64,
     pub model_failures: u64,

@@ -256,6 +256,7 @@ struct EmitStats {
     error_frames: u64,
     /// Markers the refinement placed by two cameras' rays, summed over the solved sets.
     measured_markers: u64,
+    single_camera_markers: u64,
     /// Body segments the refinement fitted to measured markers, summed over the solved sets.
     fitted_segments: u64,
     /// Allocations inside one model call: fewest and most seen (with the counting allocator).
@@ -288,6 +289,7 @@ impl Default for EmitStats {
             joint_error_mm_sum: 0.0,
             error_frames: 0,
             measured_markers: 0,
+            single_camera_markers: 0,
             fitted_segments: 0,
             model_allocations_min: u64::MAX,
             model_allocations_max: 0,
@@ -331,9 +333,12 @@ pub struct RunReport {
     /// Mean error of the solved markers / joints against the simulator's truth, mm.
     pub marker_error_mm: f64,
     pub joint_error_mm: f64,
-    /// Mean number of markers per solved set that the refinement placed by two cameras'
-    /// rays (0 with `--no-refine`).
+    /// Mean number of markers per solved set that the refinement placed on measured points:
+    /// where two cameras' rays meet, or on a camera's own point near it (0 with
+    /// `--no-refine`).
     pub measured_markers_per_set: f64,
+    /// Of those, the ones on a camera's own point near it.
+    pub single_camera_markers_per_set: f64,
     /// Mean number of body segments per solved set the refinement fitted to measured
     /// markers (0 with `--no-refine`).
     pub segments_per_set: f64,
@@ -752,6 +757,7 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
                 st.solved += 1;
                 st.model_nanos += model_nanos;
                 st.measured_markers += u64::from(solver.last_refine.labelled);
+                st.single_camera_markers += u64::from(solver.last_refine.labelled_single_camera);
                 st.fitted_segments += u64::from(solver.last_refine.segments);
                 if errors.0.is_finite() && errors.1.is_finite() {
                     st.marker_error_mm_sum += errors.0 as f64;
@@ -1879,6 +1885,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 marker_error_mm: st.marker_error_mm_sum / st.error_frames.max(1) as f64,
                 joint_error_mm: st.joint_error_mm_sum / st.error_frames.max(1) as f64,
                 measured_markers_per_set: st.per_solved(st.measured_markers),
+                single_camera_markers_per_set: st.per_solved(st.single_camera_markers),
                 segments_per_set: st.per_solved(st.fitted_segments),
                 model_allocations_per_call: (
                     if st.model_allocations_min == u64::MAX {

@@ -275,23 +275,6 @@ impl core::fmt::Display for RefineConfigError {
 }
 
 impl RefineConfig {
-    /// The depth error (standard deviation) of a single camera's point at `distance_mm`.
-    fn depth_sigma_mm(&self, distance_mm: f32) -> f32 {
-        let m = distance_mm / 1000.0;
-        self.depth_sigma_at_1m_mm * m * m + self.depth_sigma_floor_mm
-    }
-
-    /// The point of a single-camera `ray` (from [`ray_of`]) for a marker expected at
-    /// `place`: across the ray where the ray is, along it the measured distance and the
-    /// place's, weighed by the depth error and `sigma_mm`.
-    fn on_ray(&self, ray: (usize, Vec3, Vec3, f32), place: Vec3, sigma_mm: f32) -> Vec3 {
-        let (_, o, u, measured) = ray;
-        let prior_w = 1.0 / (sigma_mm * sigma_mm);
-        let sigma = self.depth_sigma_mm(measured);
-        let depth_w = 1.0 / (sigma * sigma);
-        o + u * (((place - o).dot(u) * prior_w + measured * depth_w) / (prior_w + depth_w))
-    }
-
     pub fn validate(&self) -> Result<(), RefineConfigError> {
         let positive = [
             ("ray_gate_mm", self.ray_gate_mm),
@@ -366,6 +349,8 @@ pub struct RefineStats {
     pub single_camera: u16,
     /// Of both, paired with a predicted marker (tracked ones included).
     pub labelled: u16,
+    /// Of the labelled, those on a near single-camera point.
+    pub labelled_single_camera: u16,
     /// Of the labelled, kept from the last frame set by tracking.
     pub tracked: u16,
     /// Markers placed on one camera's ray by tracking.
@@ -518,8 +503,8 @@ fn ray_of(
     (len > 1.0).then(|| (c, o, v / len, len))
 }
 
-/// A marker measured on one camera's ray, for the segment fits: the ray, the distance along
-/// it where it was measured, and that distance's error (standard deviation).
+/// A marker measured on one camera's ray: the ray, the distance along it where it was
+/// measured, and that distance's error (standard deviation).
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct MeasuredRay {
     origin: Vec3,
@@ -632,7 +617,8 @@ impl Refiner {
     }
 
     fn depth_sigma_mm(&self, distance_mm: f32) -> f32 {
-        self.config.depth_sigma_mm(distance_mm)
+        let m = distance_mm / 1000.0;
+        self.config.depth_sigma_at_1m_mm * m * m + self.config.depth_sigma_floor_mm
     }
 
     /// Step 1: the meeting points of pairs of rays (`camera_centres_world_mm[c]` is camera
@@ -843,6 +829,12 @@ impl Refiner {
             }
         }
         stats.labelled = labelled;
+        stats.labelled_single_camera = self
+            .label
+            .iter()
+            .flatten()
+            .filter(|k| **k as usize >= self.first_single)
+            .count() as u16;
         if !self.config.segment_rays {
             stats.ray_tracked =
                 self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
@@ -982,9 +974,18 @@ impl Refiner {
         left_out
     }
 
-    /// [`RefineConfig::on_ray`] with this refiner's settings.
+    /// The point of a single-camera `ray` (from [`ray_of`]) for a marker expected at
+    /// `place`: across the ray where the ray is, along it the measured distance and the
+    /// place's, weighed by the depth error and `sigma_mm`.
     fn on_ray(&self, ray: (usize, Vec3, Vec3, f32), place: Vec3, sigma_mm: f32) -> Vec3 {
-        self.config.on_ray(ray, place, sigma_mm)
+        let (_, origin, direction, distance_mm) = ray;
+        MeasuredRay {
+            origin,
+            direction,
+            distance_mm,
+            sigma_mm: self.depth_sigma_mm(distance_mm),
+        }
+        .towards(place, sigma_mm)
     }
 
     /// The ray marker `i` was measured on, for the fits' rounds: the ray of its near
@@ -2296,7 +2297,7 @@ mod tests {
     fn a_segment_near_one_camera_is_measured_by_that_camera_alone() {
         // The hips 1.1 m from camera 0, which alone sees four of their markers (depths a few
         // mm off: the depth error there is 16.7 x 1.1^2 + 5 = 25 mm); the model put them
-        // 45 mm off.
+        // 44 mm off.
         let pose = Similarity {
             rotation: glam::Quat::from_axis_angle(Vec3::Y, 0.4),
             scale: 1.0,
@@ -2322,8 +2323,14 @@ mod tests {
         };
         let (s, markers, r) = run(RefineConfig::default());
         assert_eq!(
-            (s.triangulated, s.single_camera, s.labelled, s.segments),
-            (0, 4, 4, 1),
+            (
+                s.triangulated,
+                s.single_camera,
+                s.labelled,
+                s.labelled_single_camera,
+                s.segments
+            ),
+            (0, 4, 4, 4, 1),
             "{s:?}"
         );
         for &i in &hips[..4] {
