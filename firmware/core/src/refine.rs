@@ -2293,11 +2293,15 @@ mod tests {
         assert!(m[0].distance(a + Vec3::new(0.0, 50.0, 0.0)) < 1e-3);
     }
 
-    #[test]
-    fn a_segment_near_one_camera_is_measured_by_that_camera_alone() {
-        // The hips 1.1 m from camera 0, which alone sees four of their markers (depths a few
-        // mm off: the depth error there is 16.7 x 1.1^2 + 5 = 25 mm); the model put them
-        // 44 mm off.
+    /// Where the model put the hips' markers in the near-camera tests: 44 mm off.
+    const HIPS_OFFSET: Vec3 = Vec3::new(30.0, -20.0, 25.0);
+
+    /// The hips 1.1 m from camera 0 (the depth error there: 16.7 x 1.1^2 + 5 = 25 mm), with
+    /// camera 0 alone seeing the first of their markers, each `depth_errors_mm` off along its
+    /// ray: the true markers, the hips' members, the cloud.
+    fn hips_near_camera_0(
+        depth_errors_mm: &[f32],
+    ) -> ([Vec3; MARKER_COUNT], HVec<usize, 8>, HVec<CloudPoint, 8>) {
         let pose = Similarity {
             rotation: glam::Quat::from_axis_angle(Vec3::Y, 0.4),
             scale: 1.0,
@@ -2306,22 +2310,41 @@ mod tests {
         let truth: [Vec3; MARKER_COUNT] =
             core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
         let hips: HVec<usize, 8> = segment_members(joint::HIPS).collect();
+        let mut cloud: HVec<CloudPoint, 8> = HVec::new();
+        for (&i, e) in hips.iter().zip(depth_errors_mm) {
+            let _ = cloud.push(seen(0, truth[i], *e));
+        }
+        (truth, hips, cloud)
+    }
+
+    /// One refinement of `cloud` where the model put the hips' markers `HIPS_OFFSET` off and
+    /// every other marker far away (the other segments' templates overlap the hips').
+    fn refine_hips(
+        cloud: &[CloudPoint],
+        truth: &[Vec3; MARKER_COUNT],
+        config: RefineConfig,
+    ) -> (RefineStats, [Vec3; MARKER_COUNT], Refiner) {
+        let mut markers: [Vec3; MARKER_COUNT] = core::array::from_fn(|k| {
+            if MARKER_SEGMENT[k] as usize == joint::HIPS {
+                truth[k] + HIPS_OFFSET
+            } else {
+                Vec3::new(0.0, 5000.0, 0.0)
+            }
+        });
+        let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+        let mut r = Refiner::new(config);
+        let s = r.refine(cloud, &centres(), &mut markers, &mut joints, false);
+        (s, markers, r)
+    }
+
+    #[test]
+    fn a_segment_near_one_camera_is_measured_by_that_camera_alone() {
+        // Camera 0 alone sees four of the hips' markers, their depths a few mm off.
+        let (truth, hips, cloud) = hips_near_camera_0(&[3.0, -2.0, 4.0, -3.0]);
         assert!(hips.len() >= 5);
         let o = centres()[0].unwrap_or(Vec3::ZERO);
         assert!(hips.iter().all(|&i| truth[i].distance(o) < 1300.0));
-        let mut cloud: HVec<CloudPoint, 8> = HVec::new();
-        for (&i, e) in hips.iter().zip([3.0, -2.0, 4.0, -3.0]) {
-            let _ = cloud.push(seen(0, truth[i], e));
-        }
-        let offset = Vec3::new(30.0, -20.0, 25.0);
-        let run = |config: RefineConfig| {
-            let mut markers = truth.map(|m| m + offset);
-            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
-            let mut r = Refiner::new(config);
-            let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
-            (s, markers, r)
-        };
-        let (s, markers, r) = run(RefineConfig::default());
+        let (s, markers, r) = refine_hips(&cloud, &truth, RefineConfig::default());
         assert_eq!(
             (
                 s.triangulated,
@@ -2342,60 +2365,28 @@ mod tests {
             assert!(e < 8.0, "marker {i}: {e} mm");
         }
         // Without the near points nothing is measured and nothing moves.
-        let (s, markers, _) = run(RefineConfig {
+        let config = RefineConfig {
             single_camera_sigma_max_mm: 0.0,
             ..RefineConfig::default()
-        });
+        };
+        let (s, markers, _) = refine_hips(&cloud, &truth, config);
         assert_eq!((s.single_camera, s.labelled), (0, 0));
         for &i in hips.iter() {
-            assert!((markers[i].distance(truth[i]) - offset.length()).abs() < 1e-3);
+            assert!((markers[i].distance(truth[i]) - HIPS_OFFSET.length()).abs() < 1e-3);
         }
         // A camera farther than the depth error allows is not taken alone.
         let far = [seen(2, truth[hips[0]], 0.0)];
-        let mut markers = truth.map(|m| m + offset);
-        let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
-        let s = Refiner::new(RefineConfig::default()).refine(
-            &far,
-            &centres(),
-            &mut markers,
-            &mut joints,
-            false,
-        );
+        let (s, _, _) = refine_hips(&far, &truth, RefineConfig::default());
         assert_eq!((s.single_camera, s.labelled), (0, 0));
     }
 
     #[test]
     fn a_fit_takes_single_camera_markers_as_rays_and_places_them_on_their_rays() {
-        // The hips 1.1 m from camera 0, which alone sees five of their markers, each 20-25 mm
-        // off along its ray (about the depth error there, 25 mm): no similarity fits those
-        // points within 10 mm, but the rays are exact across.
-        let pose = Similarity {
-            rotation: glam::Quat::from_axis_angle(Vec3::Y, 0.4),
-            scale: 1.0,
-            translation: Vec3::new(50.0, 1050.0, 1150.0),
-        };
-        let truth: [Vec3; MARKER_COUNT] =
-            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
-        let hips: HVec<usize, 8> = segment_members(joint::HIPS).collect();
-        let mut cloud: HVec<CloudPoint, 8> = HVec::new();
-        for (&i, e) in hips.iter().zip([22.0, -25.0, 20.0, -22.0, 24.0]) {
-            let _ = cloud.push(seen(0, truth[i], e));
-        }
-        let run = |config: RefineConfig| {
-            // The other segments' templates overlap the hips': their markers far away.
-            let mut markers: [Vec3; MARKER_COUNT] = core::array::from_fn(|k| {
-                if MARKER_SEGMENT[k] as usize == joint::HIPS {
-                    truth[k] + Vec3::new(30.0, -20.0, 25.0)
-                } else {
-                    Vec3::new(0.0, 5000.0, 0.0)
-                }
-            });
-            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
-            let mut r = Refiner::new(config);
-            let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
-            (s, markers)
-        };
-        let (s, markers) = run(RefineConfig::default());
+        // Camera 0 alone sees five of the hips' markers, each 20-25 mm off along its ray
+        // (about the depth error there): no similarity fits those points within 10 mm, but
+        // the rays are exact across.
+        let (truth, hips, cloud) = hips_near_camera_0(&[22.0, -25.0, 20.0, -22.0, 24.0]);
+        let (s, markers, _) = refine_hips(&cloud, &truth, RefineConfig::default());
         assert_eq!(
             (s.single_camera, s.labelled, s.segments),
             (5, 5, 1),
@@ -2415,10 +2406,11 @@ mod tests {
             );
         }
         // As points, the fit fails (and drops a label): the markers keep their depth errors.
-        let (s, markers) = run(RefineConfig {
+        let config = RefineConfig {
             segment_fit_ray_rounds: 0,
             ..RefineConfig::default()
-        });
+        };
+        let (s, markers, _) = refine_hips(&cloud, &truth, config);
         assert_eq!(s.segments, 0, "{s:?}");
         assert!(
             hips[..5]
