@@ -1,7 +1,7 @@
 //! The refinement with the cameras' rays runs in `democap run`'s loop: with it (the default)
 //! a solved frame set carries markers placed by two cameras' rays, named by those two
-//! cameras in the frame's camera masks (and some on a near camera's own point, named by it); with `--no-refine` none are (the model's output goes
-//! out as it is). Its accuracy is measured by `democap-eval refine` on the dataset splits
+//! cameras in the frame's camera masks (and some on a near camera's own point, named by
+//! it); with `--no-refine` none are (the model's output goes out as it is). Its accuracy is measured by `democap-eval refine` on the dataset splits
 //! (model/README.md), not here.
 
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test

@@ -254,8 +254,10 @@ struct EmitStats {
     marker_error_mm_sum: f64,
     joint_error_mm_sum: f64,
     error_frames: u64,
-    /// Markers the refinement placed by two cameras' rays, summed over the solved sets.
+    /// Markers the refinement placed on measured points (two cameras' rays, or a camera's
+    /// own point near it), summed over the solved sets.
     measured_markers: u64,
+    /// Of those, the ones on a camera's own point near it.
     single_camera_markers: u64,
     /// Body segments the refinement fitted to measured markers, summed over the solved sets.
     fitted_segments: u64,
