@@ -6,8 +6,11 @@
 //! - PCK3D at a: share of keypoints with error < a; the headline is a = 50 mm ("mAP@50mm");
 //!   the curve runs 0-150 mm in 5 mm steps and its area is the trapezoid area over 150 mm.
 //! - MPJAE / RMS-PJAE: angle between true and predicted joint orientation,
-//!   theta = acos(2 <q_gt, q>^2 - 1), degrees; orientations from bone directions and the
-//!   segment's markers (`democap_sim::placement::joint_orientations`), the same for both.
+//!   theta = acos(2 <q_gt, q>^2 - 1), degrees. The true orientation is from bone directions
+//!   and the segment's markers (`democap_sim::placement::joint_orientations`, stored in the
+//!   split); the predicted one is what the box streams for the predicted joints
+//!   (`democap_sim::placement::skeleton_joint_orientations`: the same definition applied to
+//!   the markers the placement puts on them).
 //! - Joint metrics use the 17 joints without the toes.
 //!
 //! A true keypoint that is NaN (missing in the source) is left out. A predicted keypoint
@@ -18,7 +21,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use democap_core::body::{JOINT_COUNT, JOINT_NAMES, MARKER_COUNT};
-use democap_sim::placement::joint_orientations;
+use democap_sim::placement::skeleton_joint_orientations;
 use glam::{Quat, Vec3};
 use serde::Serialize;
 use serde_json::Value;
@@ -464,12 +467,8 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
             }
             entry.1.push(f.clone());
             joint_frames.push(f);
-            let pm = pred
-                .markers
-                .as_ref()
-                .map_or([Vec3::NAN; MARKER_COUNT], |m| m[i]);
             if pj[i].iter().all(|p| p.is_finite()) {
-                let q = joint_orientations(&pj[i], &pm);
+                let q = skeleton_joint_orientations(&pj[i]);
                 let a: Vec<f64> = EVAL_JOINTS
                     .iter()
                     .map(|j| angle_deg(truth.orientations[i][*j], q[*j]))
@@ -630,6 +629,7 @@ pub fn compare_markdown(reports: &[Report]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use democap_sim::placement::joint_orientations;
 
     #[test]
     fn known_errors_give_known_metrics() {

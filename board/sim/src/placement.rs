@@ -265,13 +265,52 @@ pub fn joint_orientations(
         } else {
             Vec3::ZERO
         };
-        let rotation = if radial.length() > 10.0 {
-            let z = radial.normalize();
-            Mat3::from_cols(x, z.cross(x), z)
+        *q = orientation(f.rotation[j], radial);
+    }
+    out
+}
+
+/// Markers whose mean lies nearer the bone's axis than this (mm) leave a joint's orientation
+/// to [`bone_frames`]' body-lateral reference ([`joint_orientations`]).
+pub const ON_AXIS_MM: f32 = 10.0;
+
+/// x along the bone (`bone`'s x), z towards `radial` (orthogonal to x) where it is off the
+/// axis by more than [`ON_AXIS_MM`], else `bone` itself.
+fn orientation(bone: Mat3, radial: Vec3) -> glam::Quat {
+    let rotation = if radial.length() > ON_AXIS_MM {
+        let x = bone.x_axis;
+        let z = radial.normalize();
+        Mat3::from_cols(x, z.cross(x), z)
+    } else {
+        bone
+    };
+    glam::Quat::from_mat3(&rotation).normalize()
+}
+
+/// The joint orientations of a solved skeleton, as the box streams them: those that
+/// [`joint_orientations`] gives for the markers [`PLACEMENT`] puts on these joints (with no
+/// suit jitter), so they depend on the joints alone. A solved marker's error of 20-40 mm
+/// turns the direction to a segment's markers' mean, which lies only 5-65 mm off the bone
+/// (5-11 mm for the hips, the forearms, the right thigh and the feet), by tens of degrees;
+/// the placement's own direction does not move. Free of allocation (the hot loop's).
+pub fn skeleton_joint_orientations(joints: &[Vec3; JOINT_COUNT]) -> [glam::Quat; JOINT_COUNT] {
+    let f = bone_frames(joints);
+    let mut out = [glam::Quat::IDENTITY; JOINT_COUNT];
+    for (j, q) in out.iter_mut().enumerate() {
+        let mut sum = Vec3::ZERO;
+        let mut n = 0u32;
+        for p in PLACEMENT.iter().filter(|p| p.parent == j) {
+            sum += Vec3::from(p.offset_per_bone_length);
+            n += 1;
+        }
+        // The mean offset's part off the bone (local x), in the world, at this bone's length.
+        let radial = if n > 0 {
+            let local = sum / n as f32 * f.scale_mm[j];
+            f.rotation[j] * Vec3::new(0.0, local.y, local.z)
         } else {
-            f.rotation[j]
+            Vec3::ZERO
         };
-        *q = glam::Quat::from_mat3(&rotation).normalize();
+        *q = orientation(f.rotation[j], radial);
     }
     out
 }
@@ -318,6 +357,43 @@ mod tests {
         let g = bone_frames(&turned).rotation;
         let expect = Mat3::from_quat(r) * f[joint::LEFT_FORE_ARM];
         assert!(g[joint::LEFT_FORE_ARM].abs_diff_eq(expect, 1e-4));
+    }
+
+    #[test]
+    fn skeleton_orientations_are_those_of_the_placed_markers() {
+        use crate::motion::{MotionSource, ProceduralWalk};
+        let walk = ProceduralWalk::new(5);
+        let mut pose = crate::body::BodyPose::default();
+        let mut lateral = 0;
+        for k in 0..40u64 {
+            let mut j = t_pose();
+            if k > 0 {
+                walk.sample(k * 37_000_000, &mut pose);
+                j.copy_from_slice(pose.joints());
+            }
+            let mut m = [Vec3::ZERO; MARKER_COUNT];
+            let mut n = [Vec3::ZERO; MARKER_COUNT];
+            apply(&PLACEMENT, &j, &[Vec3::ZERO; MARKER_COUNT], &mut m, &mut n);
+            let want = joint_orientations(&j, &m);
+            let got = skeleton_joint_orientations(&j);
+            for (i, (a, b)) in want.iter().zip(&got).enumerate() {
+                assert!(a.dot(*b).abs() > 1.0 - 1e-6, "pose {k} joint {i}: {a} {b}");
+            }
+            // Both branches: the hips' markers surround the pelvis (their mean is on the
+            // axis: the body-lateral frame); the left thigh's lie to its side.
+            let frames = bone_frames(&j);
+            let hips = glam::Quat::from_mat3(&frames.rotation[joint::HIPS]);
+            assert!(got[joint::HIPS].dot(hips).abs() > 1.0 - 1e-6, "pose {k}");
+            let thigh = glam::Quat::from_mat3(&frames.rotation[joint::LEFT_UP_LEG]);
+            if got[joint::LEFT_UP_LEG].dot(thigh).abs() < 0.99 {
+                lateral += 1;
+            }
+            // A solved marker's error does not turn them: they do not read the markers.
+            let off = m.map(|p| p + Vec3::new(15.0, -20.0, 10.0));
+            let turned = joint_orientations(&j, &off);
+            assert!(turned[joint::HIPS].dot(hips).abs() < 0.99, "pose {k}");
+        }
+        assert_eq!(lateral, 40, "the left thigh's markers give its z");
     }
 
     #[test]

@@ -21,7 +21,7 @@ use democap_core::refine::{MAX_CAMERAS, RefineStats, Refiner};
 use democap_core::render::{VIEW_COUNT, VIEW_PIXELS};
 use democap_core::wire::{JointSample, MarkerSample, PoseFrame};
 use democap_model::{ModelError, PoseModel, ViewPair};
-use democap_sim::placement::joint_orientations;
+use democap_sim::placement::skeleton_joint_orientations;
 use glam::Vec3;
 
 pub use crate::alloc::{
@@ -276,7 +276,7 @@ impl Solver {
             );
             self.last_refined = Some(job.sequence);
         }
-        let q = joint_orientations(&self.joints, &self.markers);
+        let q = skeleton_joint_orientations(&self.joints);
         let frame = &mut job.frame;
         frame.markers.clear();
         frame.joints.clear();
