@@ -150,11 +150,12 @@ fn main() {
         plain.refine(pts, &centres, &mut m, &mut j, false)
     }));
     // The same with session 44's steps (no near single-camera points, no rays in the
-    // segment fits: `single_camera_sigma_max_mm` and `segment_fit_ray_rounds` 0), for the
-    // ratio.
+    // segment fits, no subject calibration: `single_camera_sigma_max_mm`,
+    // `segment_fit_ray_rounds` and `subject_min_markers` 0), for the ratio.
     let mut before = Box::new(Refiner::new(RefineConfig {
         single_camera_sigma_max_mm: 0.0,
         segment_fit_ray_rounds: 0,
+        subject_min_markers: 0,
         ..RefineConfig::default()
     }));
     timings.push(time(
@@ -178,6 +179,20 @@ fn main() {
             let mut m = stand_in;
             let mut j = [centroid; JOINT_COUNT];
             points_only.refine(pts, &centres, &mut m, &mut j, false)
+        },
+    ));
+    // The same without subject calibration (`subject_min_markers` 0).
+    let mut untaught = Box::new(Refiner::new(RefineConfig {
+        subject_min_markers: 0,
+        ..RefineConfig::default()
+    }));
+    timings.push(time(
+        "refine: the same without subject calibration",
+        2000,
+        || {
+            let mut m = stand_in;
+            let mut j = [centroid; JOINT_COUNT];
+            untaught.refine(pts, &centres, &mut m, &mut j, false)
         },
     ));
     // The same cloud again and again, each call following the last: the tracks hold every

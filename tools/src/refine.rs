@@ -74,6 +74,7 @@ pub struct RefineTotals {
     pub segments_matched: u64,
     pub segments_with_rays: u64,
     pub segment_dropped: u64,
+    pub subject_taught: u64,
     pub overflowed: u64,
 }
 
@@ -130,6 +131,11 @@ pub fn refine_predictions(
         let follows = i > 0
             && split.clip[i] == split.clip[i - 1]
             && split.sample_index[i] == split.sample_index[i - 1] + 1;
+        // A clip is one subject's take: what the fits learnt of a subject starts afresh
+        // with each clip, as for a new subject in the box.
+        if i > 0 && split.clip[i] != split.clip[i - 1] {
+            refiner.forget_subject();
+        }
         let s = refiner.refine(&cloud, centres, &mut m, &mut j, follows);
         totals.tracked += u64::from(s.tracked);
         totals.ray_tracked += u64::from(s.ray_tracked);
@@ -137,6 +143,7 @@ pub fn refine_predictions(
         totals.segments_matched += u64::from(s.segments_matched);
         totals.segments_with_rays += u64::from(s.segments_with_rays);
         totals.segment_dropped += u64::from(s.segment_dropped);
+        totals.subject_taught += u64::from(s.subject_taught);
         totals.triangulated += u64::from(s.triangulated);
         totals.single_camera += u64::from(s.single_camera);
         totals.labelled += u64::from(s.labelled);

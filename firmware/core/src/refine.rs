@@ -67,6 +67,12 @@
 //! With `segment_hold`, a segment fitted in the last frame set and not now, but measured in
 //! some markers, takes the last fit's turn moved onto them in step 8 (and 7's rays).
 //!
+//! 11. **Learn the subject** (`subject_min_markers`): a segment fitted with three or more
+//!     markers on two cameras' points teaches its template where this subject's markers
+//!     sit (each one's place in the fit, averaged over the fits), so later fits, shape
+//!     matches and placed markers use the subject's own shape rather than the training
+//!     split's mean. [`Refiner::forget_subject`] starts again (a new subject).
+//!
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
 //! and allocates nothing.
@@ -211,6 +217,16 @@ pub struct RefineConfig {
     pub segment_fit_ray_rounds: u8,
     /// How far a fit's place may be off along such a ray, standard deviation, mm.
     pub segment_fit_ray_sigma_mm: f32,
+    /// **Subject calibration**: a fit with this many of its segment's markers measured by
+    /// two cameras (or all, for a segment of fewer) teaches the segment's template where
+    /// this subject's markers sit on it: each such marker's place in the fit, averaged over
+    /// the fits so far (0: off; the training split's template only).
+    pub subject_min_markers: u8,
+    /// The training split's template counts as this many fits in that average.
+    pub subject_prior_fits: f32,
+    /// The average runs over at most this many fits (later ones weigh 1 / this), so a new
+    /// subject is followed.
+    pub subject_max_fits: u16,
 }
 
 impl Default for RefineConfig {
@@ -256,6 +272,9 @@ impl Default for RefineConfig {
             single_camera_sigma_max_mm: 40.0,
             segment_fit_ray_rounds: 5,
             segment_fit_ray_sigma_mm: 5.0,
+            subject_min_markers: 3,
+            subject_prior_fits: 1.0,
+            subject_max_fits: 50,
         }
     }
 }
@@ -297,6 +316,7 @@ impl RefineConfig {
             ("segment_pass_gate_mm", self.segment_pass_gate_mm),
             ("segment_hinge_sigma_mm", self.segment_hinge_sigma_mm),
             ("segment_fit_ray_sigma_mm", self.segment_fit_ray_sigma_mm),
+            ("subject_prior_fits", self.subject_prior_fits),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -335,6 +355,9 @@ impl RefineConfig {
         if !(self.visibility_floor.is_finite() && self.visibility_floor > 0.0) {
             return Err(RefineConfigError::NotPositive("visibility_floor"));
         }
+        if self.subject_max_fits == 0 {
+            return Err(RefineConfigError::NotPositive("subject_max_fits"));
+        }
         Ok(())
     }
 }
@@ -363,6 +386,8 @@ pub struct RefineStats {
     pub segments_matched: u16,
     /// Segments fitted with single-camera rays completing them.
     pub segments_with_rays: u16,
+    /// Segments whose fit taught the subject's template (`subject_min_markers`).
+    pub subject_taught: u16,
     /// Triangulation candidates or points left out for lack of room.
     pub overflowed: u32,
 }
@@ -421,6 +446,11 @@ pub struct Refiner {
     single_cloud: [u16; MAX_TRIANGULATED],
     /// The single-camera points left unlabelled have been handed back to the ray steps.
     singles_released: bool,
+    /// Per marker: its place in its segment's template for this subject (the training
+    /// split's [`MARKER_TEMPLATE_MM`] until fits teach it; `subject_min_markers`), and how
+    /// many fits taught it.
+    subject_mm: [Vec3; MARKER_COUNT],
+    subject_fits: [u16; MARKER_COUNT],
 }
 
 /// The [`VISIBILITY`] column of a camera at `camera_world_mm` seen from a body at `hips`
@@ -567,7 +597,79 @@ impl Refiner {
             first_single: 0,
             single_cloud: [0; MAX_TRIANGULATED],
             singles_released: false,
+            subject_mm: MARKER_TEMPLATE_MM.map(Vec3::from),
+            subject_fits: [0; MARKER_COUNT],
         }
+    }
+
+    /// Forgets what the fits taught about the subject (a new subject): the segment
+    /// templates are the training split's again.
+    pub fn forget_subject(&mut self) {
+        self.subject_mm = MARKER_TEMPLATE_MM.map(Vec3::from);
+        self.subject_fits = [0; MARKER_COUNT];
+    }
+
+    /// Marker `i`'s place in its segment's template for the subject so far (mm).
+    pub fn subject_template_mm(&self, i: usize) -> Option<Vec3> {
+        self.subject_mm.get(i).copied()
+    }
+
+    /// Subject calibration (`subject_min_markers`): each segment fitted in this frame set
+    /// with enough markers labelled on two cameras' points, each within
+    /// `segment_residual_mm` of its fitted place, moves those markers' template places
+    /// towards their places in the fit; the segment's template is then put back onto the
+    /// training split's by a similarity (so its joints' places, [`SEGMENT_JOINTS`], keep
+    /// their meaning).
+    fn calibrate_subject(&mut self, fits: &[Option<Similarity>; JOINT_COUNT]) -> u16 {
+        let c = self.config;
+        let mut taught_segments = 0;
+        if c.subject_min_markers == 0 {
+            return 0;
+        }
+        for (segment, fit) in fits.iter().enumerate() {
+            let Some(fit) = fit else {
+                continue;
+            };
+            let size = segment_members(segment).count();
+            let need = usize::from(c.subject_min_markers).min(size).max(3);
+            let inverse = fit.rotation.inverse();
+            let mut taught: HVec<(usize, Vec3), { segment::MAX_MEMBERS }> = HVec::new();
+            for i in segment_members(segment) {
+                let Some(k) = self.label[i] else {
+                    continue;
+                };
+                if usize::from(k) >= self.first_single {
+                    continue;
+                }
+                let at = self.triangulated[usize::from(k)].position_world_mm;
+                if fit.apply(self.subject_mm[i]).distance(at) > c.segment_residual_mm {
+                    continue;
+                }
+                let local = inverse * (at - fit.translation) / fit.scale.max(1e-6);
+                if taught.push((i, local)).is_err() {
+                    break;
+                }
+            }
+            if taught.len() < need {
+                continue;
+            }
+            taught_segments += 1;
+            for (i, local) in &taught {
+                let n = self.subject_fits[*i];
+                let w = 1.0 / (f32::from(n) + 1.0 + c.subject_prior_fits);
+                self.subject_mm[*i] += (*local - self.subject_mm[*i]) * w;
+                self.subject_fits[*i] = n.saturating_add(1).min(c.subject_max_fits);
+            }
+            // Back onto the training split's template: the same place, turn and size.
+            let pairs = segment_members(segment)
+                .map(|i| (self.subject_mm[i], Vec3::from(MARKER_TEMPLATE_MM[i])));
+            if let Some(back) = segment::fit_similarity(pairs, true) {
+                for i in segment_members(segment) {
+                    self.subject_mm[i] = back.apply(self.subject_mm[i]);
+                }
+            }
+        }
+        taught_segments
     }
 
     /// Forgets the tracks (the next frame set does not follow the last one).
@@ -839,6 +941,7 @@ impl Refiner {
             stats.ray_tracked =
                 self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
         }
+        stats.subject_taught = self.calibrate_subject(&fitted);
         self.last_fit = fitted;
         self.before = self.last;
         self.before_measured = self.last_measured;
@@ -1055,7 +1158,7 @@ impl Refiner {
             let mut m = 0;
             for i in segment_members(segment).take(segment::MAX_MEMBERS) {
                 members[m] = i;
-                template[m] = Vec3::from(MARKER_TEMPLATE_MM[i]);
+                template[m] = self.subject_mm[i];
                 predicted[m] = current[i];
                 m += 1;
             }
@@ -1180,7 +1283,7 @@ impl Refiner {
                 let gathered: HVec<(usize, Vec3, Vec3), { segment::MAX_MEMBERS }> =
                     segment_members(segment)
                         .filter(|&i| excluded != Some(i))
-                        .filter_map(|i| Some((i, Vec3::from(MARKER_TEMPLATE_MM[i]), measured[i]?)))
+                        .filter_map(|i| Some((i, self.subject_mm[i], measured[i]?)))
                         .take(segment::MAX_MEMBERS)
                         .collect();
                 if gathered.len() < min.max(3) {
@@ -1230,7 +1333,7 @@ impl Refiner {
             if let Some(fit) = *fit_slot {
                 for i in segment_members(segment).filter(|&i| excluded != Some(i)) {
                     if let (Some(_), Some(at)) = (rays[i], measured[i]) {
-                        let place = toward(i, fit.apply(Vec3::from(MARKER_TEMPLATE_MM[i])), at);
+                        let place = toward(i, fit.apply(self.subject_mm[i]), at);
                         measured[i] = Some(place);
                         markers[i] = place;
                     }
@@ -1261,7 +1364,7 @@ impl Refiner {
                         let (mut n, mut offset) = (0.0, Vec3::ZERO);
                         for i in segment_members(segment) {
                             if let Some(at) = measured[i] {
-                                offset += at - last.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
+                                offset += at - last.apply(self.subject_mm[i]);
                                 n += 1.0;
                             }
                         }
@@ -1271,8 +1374,8 @@ impl Refiner {
                         })
                     });
                 *slot = held.or_else(|| {
-                    let members = segment_members(segment)
-                        .map(|i| (Vec3::from(MARKER_TEMPLATE_MM[i]), markers[i]));
+                    let members =
+                        segment_members(segment).map(|i| (self.subject_mm[i], markers[i]));
                     if members.clone().count() >= 3 {
                         segment::fit_similarity(members, self.config.segment_scale)
                     } else {
@@ -1317,7 +1420,7 @@ impl Refiner {
             let segment = MARKER_SEGMENT[i] as usize;
             let shape = rigid[segment].filter(|_| self.config.segment_rigidify);
             if let Some(fit) = fits[segment].or(shape) {
-                *m = fit.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
+                *m = fit.apply(self.subject_mm[i]);
             }
         }
         let mut sum = [Vec3::ZERO; JOINT_COUNT];
@@ -1390,7 +1493,7 @@ impl Refiner {
         self.pairings.clear();
         let n = cloud.len().min(self.used.len());
         for i in segment_members(segment).filter(|&i| measured[i].is_none()) {
-            let at = prior.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
+            let at = prior.apply(self.subject_mm[i]);
             // Past the pairings' room (MARKER_COUNT * MAX_TRIANGULATED) one is left out.
             let _ = self.push_ray_pairings(i, at, gate_mm, &cloud[..n], camera_centres_world_mm);
         }
@@ -1405,14 +1508,14 @@ impl Refiner {
             let Some(ray) = ray_of(point, camera_centres_world_mm) else {
                 continue;
             };
-            let at = prior.apply(Vec3::from(MARKER_TEMPLATE_MM[i]));
+            let at = prior.apply(self.subject_mm[i]);
             let placed = self.on_ray(ray, at, sigma_mm);
             on_ray[i] = Some((placed, p.point, point.camera_mask));
         }
         let members = segment_members(segment).filter_map(|i| {
             measured[i]
                 .or(on_ray[i].map(|r| r.0))
-                .map(|at| (Vec3::from(MARKER_TEMPLATE_MM[i]), at))
+                .map(|at| (self.subject_mm[i], at))
         });
         if members.clone().count() < 3 {
             return None;
@@ -1453,7 +1556,7 @@ impl Refiner {
         let mut others = [Vec3::ZERO; segment::MAX_MEMBERS];
         let (mut n_ends, mut n_others) = (0, 0);
         for i in segment_members(segment) {
-            let t = Vec3::from(MARKER_TEMPLATE_MM[i]);
+            let t = self.subject_mm[i];
             match measured[i] {
                 Some(at) if n_ends < 2 => {
                     ends[n_ends] = (t, at);
@@ -1791,6 +1894,84 @@ mod tests {
         r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
         let unmeasured = members[4..].iter().map(|&i| markers[i].distance(truth[i]));
         assert!(unmeasured.fold(0.0f32, f32::max) > 1.0);
+    }
+
+    #[test]
+    fn fits_learn_where_this_subjects_markers_sit_and_place_the_unseen_ones_there() {
+        // This subject's left forearm markers sit 5 mm off the training split's template,
+        // each its own way; the arm turns and moves a little from frame set to frame set.
+        let segment = joint::LEFT_FORE_ARM;
+        let members: HVec<usize, 8> = segment_members(segment).collect();
+        assert!(members.len() >= 6);
+        let off = |i: usize| {
+            let k = i as f32;
+            Vec3::new(k.sin(), (2.0 * k).cos(), (3.0 * k).sin()).normalize() * 5.0
+        };
+        let subject: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| Vec3::from(MARKER_TEMPLATE_MM[i]) + off(i));
+        let pose = |k: usize| Similarity {
+            rotation: glam::Quat::from_axis_angle(
+                Vec3::new(0.3, 0.2, 1.0).normalize(),
+                1.1 + 0.02 * k as f32,
+            ),
+            scale: 1.03,
+            translation: Vec3::new(400.0 + 4.0 * k as f32, 1200.0, 150.0),
+        };
+        // Frame set `k`: the model 30 mm off; cameras 0 and 1 see the first `visible` members.
+        let frame_set = |r: &mut Refiner, k: usize, visible: usize| {
+            let truth: [Vec3; MARKER_COUNT] = core::array::from_fn(|i| pose(k).apply(subject[i]));
+            let mut markers = truth.map(|m| m + Vec3::new(0.0, 30.0, 0.0));
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            let mut cloud: HVec<CloudPoint, 16> = HVec::new();
+            for (n, &i) in members.iter().take(visible).enumerate() {
+                let _ = cloud.push(seen(0, truth[i], 20.0 - n as f32));
+                let _ = cloud.push(seen(1, truth[i], n as f32 - 15.0));
+            }
+            let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, k > 0);
+            assert_eq!(s.segments, 1, "frame set {k}: {s:?}");
+            // The worst error of the members no camera saw.
+            members[visible..]
+                .iter()
+                .map(|&i| markers[i].distance(truth[i]))
+                .fold(0.0f32, f32::max)
+        };
+        let mut learning = Refiner::new(RefineConfig::default());
+        let mut not = Refiner::new(RefineConfig {
+            subject_min_markers: 0,
+            ..RefineConfig::default()
+        });
+        for k in 0..12 {
+            frame_set(&mut learning, k, members.len());
+            frame_set(&mut not, k, members.len());
+        }
+        // Now only four are seen: the others are placed where this subject has them.
+        let learnt = frame_set(&mut learning, 12, 4);
+        let template = frame_set(&mut not, 12, 4);
+        assert!(learnt < 1.0, "{learnt} mm after learning");
+        assert!(
+            template > 3.0,
+            "{template} mm with the training split's template"
+        );
+        // The learnt template keeps the training split's place, turn and size.
+        let spread = |t: &dyn Fn(usize) -> Vec3| {
+            let c = members.iter().map(|&i| t(i)).sum::<Vec3>() / members.len() as f32;
+            (c, members.iter().map(|&i| t(i).distance(c)).sum::<f32>())
+        };
+        let (c_learnt, r_learnt) =
+            spread(&|i| learning.subject_template_mm(i).unwrap_or(Vec3::NAN));
+        let (c_train, r_train) = spread(&|i| Vec3::from(MARKER_TEMPLATE_MM[i]));
+        assert!(c_learnt.distance(c_train) < 1.0, "{c_learnt} {c_train}");
+        assert!(
+            (r_learnt - r_train).abs() < 0.02 * r_train,
+            "{r_learnt} {r_train}"
+        );
+        // A new subject starts from the training split's template again.
+        learning.forget_subject();
+        assert_eq!(
+            learning.subject_template_mm(members[0]),
+            Some(Vec3::from(MARKER_TEMPLATE_MM[members[0]]))
+        );
+        assert!(frame_set(&mut learning, 13, 4) > 3.0);
     }
 
     #[test]
@@ -2459,6 +2640,20 @@ mod tests {
             Err(RefineConfigError::NotPositive("label_gate_mm"))
         );
         for (c, name) in [
+            (
+                RefineConfig {
+                    subject_prior_fits: 0.0,
+                    ..RefineConfig::default()
+                },
+                "subject_prior_fits",
+            ),
+            (
+                RefineConfig {
+                    subject_max_fits: 0,
+                    ..RefineConfig::default()
+                },
+                "subject_max_fits",
+            ),
             (
                 RefineConfig {
                     segment_match_share: -0.1,
