@@ -12,7 +12,7 @@
 //!    meeting point lies within `depth_gate_sigmas` depth standard deviations of both
 //!    measured distances is a candidate; candidates are taken closest-first, each point once.
 //!    A single-camera point left over whose depth error is at most
-//!    `single_camera_sigma_max_mm` (a camera within 1.45 m at the default: a subject near the edge
+//!    `single_camera_sigma_max_mm` (a camera within 1.64 m at the default: a subject near the edge
 //!    of the volume, where the cameras on either side no longer see it) joins them as a
 //!    measured marker of its own; those that no marker takes in steps 2-6 are rays again
 //!    for the steps after.
@@ -242,7 +242,7 @@ impl Default for RefineConfig {
             rounds: 2,
             visibility_weight_mm: 20.0,
             visibility_floor: 1e-3,
-            track_gate_mm: 30.0,
+            track_gate_mm: 50.0,
             ray_track_gate_mm: 15.0,
             track_sigma_mm: 10.0,
             segment_min_markers: 3,
@@ -269,7 +269,7 @@ impl Default for RefineConfig {
             segment_match_ray_min: 2,
             segment_hinge_sigma_mm: 10.0,
             segment_hinge_min_rays: 2,
-            single_camera_sigma_max_mm: 40.0,
+            single_camera_sigma_max_mm: 50.0,
             segment_fit_ray_rounds: 5,
             segment_fit_ray_sigma_mm: 5.0,
             subject_min_markers: 3,
@@ -2603,7 +2603,7 @@ mod tests {
     #[test]
     fn a_near_single_camera_point_no_marker_takes_is_left_to_ray_tracking() {
         // Measured by cameras 0 and 1 in one set; in the next camera 0 alone sees it, 1.1 m
-        // away and 45 mm too far along its ray (beyond the track gate), and the model puts it
+        // away and 60 mm too far along its ray (beyond the track gate), and the model puts it
         // 200 mm off (beyond the label gate): tracking places it on the ray.
         let a = Vec3::new(0.0, 1000.0, 1200.0);
         let mut joints = [Vec3::new(0.0, 950.0, 0.0); JOINT_COUNT];
@@ -2619,7 +2619,7 @@ mod tests {
         );
         assert_eq!((s.triangulated, s.labelled), (1, 1));
         m[0] = a + Vec3::new(0.0, 200.0, 0.0);
-        let s = r.refine(&[seen(0, a, 45.0)], &centres(), &mut m, &mut joints, true);
+        let s = r.refine(&[seen(0, a, 60.0)], &centres(), &mut m, &mut joints, true);
         assert_eq!(
             (s.single_camera, s.labelled, s.ray_tracked),
             (1, 0, 1),
