@@ -60,7 +60,10 @@
 //! 8. **Keep shapes** (`segment_rigidify`): a segment not fitted takes its template fitted
 //!    to where the model and the field put its markers.
 //! 9. **Joints follow** (`segment_joint_field`): joints no fit placed move with the fitted
-//!    joints.
+//!    joints. A joint the fits place is their places weighed by how loosely it sits on
+//!    each segment ([`SEGMENT_JOINTS`]' spreads) with where the model and the field put it
+//!    (`joint_model_sigma_mm`): the spine's joints, 20-24 mm loose on the pelvis and the
+//!    chest, take both.
 //! 10. **Again** (`segment_passes`): the markers still unlabelled are paired with the
 //!     points left, near their places now, and steps 7-9 run again.
 //!
@@ -227,6 +230,11 @@ pub struct RefineConfig {
     /// The average runs over at most this many fits (later ones weigh 1 / this), so a new
     /// subject is followed.
     pub subject_max_fits: u16,
+    /// A joint the fits place is their places weighed by the inverse squares of their
+    /// spreads ([`SegmentJoint::spread_mm`]) together with its place before them (the
+    /// model's, moved by the field), weighed as an error of this (0: the fits' places
+    /// alone), mm.
+    pub joint_model_sigma_mm: f32,
 }
 
 impl Default for RefineConfig {
@@ -247,7 +255,7 @@ impl Default for RefineConfig {
             track_sigma_mm: 10.0,
             segment_min_markers: 3,
             segment_residual_mm: 10.0,
-            segment_joint_spread_mm: 20.0,
+            segment_joint_spread_mm: 30.0,
             segment_scale: true,
             segment_rays: true,
             segment_rigidify: true,
@@ -275,6 +283,7 @@ impl Default for RefineConfig {
             subject_min_markers: 3,
             subject_prior_fits: 1.0,
             subject_max_fits: 50,
+            joint_model_sigma_mm: 20.0,
         }
     }
 }
@@ -343,6 +352,7 @@ impl RefineConfig {
                 "single_camera_sigma_max_mm",
                 self.single_camera_sigma_max_mm,
             ),
+            ("joint_model_sigma_mm", self.joint_model_sigma_mm),
         ];
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -451,6 +461,8 @@ pub struct Refiner {
     /// many fits taught it.
     subject_mm: [Vec3; MARKER_COUNT],
     subject_fits: [u16; MARKER_COUNT],
+    /// The joints as the model and the field put them, before this set's segment fits.
+    joints_before_fits: [Vec3; JOINT_COUNT],
 }
 
 /// The [`VISIBILITY`] column of a camera at `camera_world_mm` seen from a body at `hips`
@@ -599,6 +611,7 @@ impl Refiner {
             singles_released: false,
             subject_mm: MARKER_TEMPLATE_MM.map(Vec3::from),
             subject_fits: [0; MARKER_COUNT],
+            joints_before_fits: [Vec3::NAN; JOINT_COUNT],
         }
     }
 
@@ -900,6 +913,9 @@ impl Refiner {
                 }
             }
             if self.config.segment_min_markers > 0 {
+                // Where the model and the field put the joints, for every pass's fits to be
+                // weighed with (`joint_model_sigma_mm`).
+                self.joints_before_fits = *joints;
                 fitted =
                     self.fit_segments(cloud, camera_centres_world_mm, markers, joints, &mut stats);
                 labelled = self.labelled_count();
@@ -1437,9 +1453,23 @@ impl Refiner {
             weight[sj.joint as usize] += w;
         }
         let before = *joints;
-        for ((j, s), w) in joints.iter_mut().zip(sum).zip(weight) {
+        let model_weight = if self.config.joint_model_sigma_mm > 0.0 {
+            1.0 / (self.config.joint_model_sigma_mm * self.config.joint_model_sigma_mm)
+        } else {
+            0.0
+        };
+        for (((j, s), w), prior) in joints
+            .iter_mut()
+            .zip(sum)
+            .zip(weight)
+            .zip(self.joints_before_fits)
+        {
             if w > 0.0 {
-                *j = s / w;
+                *j = if prior.is_finite() {
+                    (s + prior * model_weight) / (w + model_weight)
+                } else {
+                    s / w
+                };
             }
         }
         if self.config.segment_joint_field {
@@ -1972,6 +2002,82 @@ mod tests {
             Some(Vec3::from(MARKER_TEMPLATE_MM[members[0]]))
         );
         assert!(frame_set(&mut learning, 13, 4) > 3.0);
+    }
+
+    #[test]
+    fn a_joint_loosely_fixed_on_a_fitted_segment_is_weighed_with_the_model() {
+        // The hips' markers measured by two cameras; the model put every joint 30 mm off.
+        // Spine1 sits on the pelvis only loosely (spread about 20 mm): it goes about half
+        // way from the model's place to the fit's, while the hips joint (spread about 6
+        // mm) goes nearly all the way.
+        let pose = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::Y, 0.7),
+            scale: 1.0,
+            translation: Vec3::new(100.0, 1000.0, -50.0),
+        };
+        let truth: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        let offset = Vec3::new(0.0, 0.0, 30.0);
+        let mut cloud: HVec<CloudPoint, 16> = HVec::new();
+        for (n, i) in segment_members(joint::HIPS).enumerate() {
+            let _ = cloud.push(seen(0, truth[i], 10.0 - n as f32));
+            let _ = cloud.push(seen(1, truth[i], n as f32 - 12.0));
+        }
+        let on_pelvis = |j: usize| {
+            SEGMENT_JOINTS
+                .iter()
+                .find(|sj| usize::from(sj.segment) == joint::HIPS && usize::from(sj.joint) == j)
+                .map(|sj| (pose.apply(Vec3::from(sj.template_mm)), sj.spread_mm))
+        };
+        let (Some((spine_fit, spine_spread)), Some((hips_fit, hips_spread))) =
+            (on_pelvis(joint::SPINE1), on_pelvis(joint::HIPS))
+        else {
+            panic!("the pelvis places Spine1 and the hips joint");
+        };
+        assert!(spine_spread > 15.0 && hips_spread < 8.0);
+        let run = |config: RefineConfig| {
+            let mut markers = truth.map(|m| m + offset);
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            joints[joint::SPINE1] = spine_fit + offset;
+            joints[joint::HIPS] = hips_fit + offset;
+            let mut r = Refiner::new(config);
+            let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+            (s, joints[joint::SPINE1], joints[joint::HIPS])
+        };
+        // Without the fits the field moves the joints part of the way with the markers.
+        let (_, spine_prior, hips_prior) = run(RefineConfig {
+            segment_min_markers: 0,
+            segment_match_min: 0,
+            ..RefineConfig::default()
+        });
+        // The fits alone put both where the pelvis says.
+        let (s, spine, hips) = run(RefineConfig {
+            joint_model_sigma_mm: 0.0,
+            ..RefineConfig::default()
+        });
+        assert!(s.segments >= 1, "{s:?}");
+        assert!(spine.distance(spine_fit) < 0.5 && hips.distance(hips_fit) < 0.5);
+        // Weighed with that place as a 20 mm error: in proportion to the spreads, in every
+        // pass (`segment_passes`) with the same place.
+        let (_, spine, hips) = run(RefineConfig {
+            joint_model_sigma_mm: 20.0,
+            ..RefineConfig::default()
+        });
+        let expect = |fit: Vec3, prior: Vec3, spread: f32| {
+            fit + (prior - fit) * (spread * spread / (spread * spread + 400.0))
+        };
+        let spine_expected = expect(spine_fit, spine_prior, spine_spread);
+        let hips_expected = expect(hips_fit, hips_prior, hips_spread);
+        assert!(
+            spine.distance(spine_expected) < 0.5,
+            "{spine} {spine_expected}"
+        );
+        assert!(hips.distance(hips_expected) < 0.5, "{hips} {hips_expected}");
+        assert!(
+            spine.distance(spine_fit) > 0.3 * spine_prior.distance(spine_fit),
+            "{spine} {spine_fit} {spine_prior}"
+        );
+        assert!(hips.distance(hips_fit) < 0.15 * hips_prior.distance(hips_fit));
     }
 
     #[test]
