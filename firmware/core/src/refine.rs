@@ -227,8 +227,8 @@ pub struct RefineConfig {
     pub subject_min_markers: u8,
     /// The training split's template counts as this many fits in that average.
     pub subject_prior_fits: f32,
-    /// The average runs over at most this many fits (later ones weigh 1 / this), so a new
-    /// subject is followed.
+    /// The average runs over at most this many fits (each later one weighs 1 / (this + 1 +
+    /// `subject_prior_fits`)), so a new subject is followed.
     pub subject_max_fits: u16,
     /// A joint the fits place is their places weighed by the inverse squares of their
     /// spreads ([`SegmentJoint::spread_mm`]) together with its place before them (the
@@ -283,7 +283,7 @@ impl Default for RefineConfig {
             subject_min_markers: 3,
             subject_prior_fits: 1.0,
             subject_max_fits: 50,
-            joint_model_sigma_mm: 20.0,
+            joint_model_sigma_mm: 40.0,
         }
     }
 }
