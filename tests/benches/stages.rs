@@ -150,12 +150,16 @@ fn main() {
         plain.refine(pts, &centres, &mut m, &mut j, false)
     }));
     // The same with session 44's steps (no near single-camera points, no rays in the
-    // segment fits, no subject calibration: `single_camera_sigma_max_mm`,
-    // `segment_fit_ray_rounds` and `subject_min_markers` 0), for the ratio.
+    // segment fits, no subject calibration, the fits' joints alone: `single_camera_sigma_max_mm`,
+    // `segment_fit_ray_rounds`, `subject_min_markers` and `joint_model_sigma_mm` 0, and
+    // session 44's gates), for the ratio.
     let mut before = Box::new(Refiner::new(RefineConfig {
         single_camera_sigma_max_mm: 0.0,
         segment_fit_ray_rounds: 0,
         subject_min_markers: 0,
+        joint_model_sigma_mm: 0.0,
+        segment_joint_spread_mm: 20.0,
+        track_gate_mm: 30.0,
         ..RefineConfig::default()
     }));
     timings.push(time(
