@@ -297,23 +297,40 @@ pub fn skeleton_joint_orientations(joints: &[Vec3; JOINT_COUNT]) -> [glam::Quat;
     let f = bone_frames(joints);
     let mut out = [glam::Quat::IDENTITY; JOINT_COUNT];
     for (j, q) in out.iter_mut().enumerate() {
-        let mut sum = Vec3::ZERO;
-        let mut n = 0u32;
-        for p in PLACEMENT.iter().filter(|p| p.parent == j) {
-            sum += Vec3::from(p.offset_per_bone_length);
-            n += 1;
-        }
         // The mean offset's part off the bone (local x), in the world, at this bone's length.
-        let radial = if n > 0 {
-            let local = sum / n as f32 * f.scale_mm[j];
+        let radial = MEAN_OFFSET_PER_BONE_LENGTH[j].map_or(Vec3::ZERO, |mean| {
+            let local = Vec3::from(mean) * f.scale_mm[j];
             f.rotation[j] * Vec3::new(0.0, local.y, local.z)
-        } else {
-            Vec3::ZERO
-        };
+        });
         *q = orientation(f.rotation[j], radial);
     }
     out
 }
+
+/// Per joint: the mean of [`PLACEMENT`]'s offsets of the markers fixed on it (per bone
+/// length, in its bone frame); `None` for a joint with none.
+const MEAN_OFFSET_PER_BONE_LENGTH: [Option<[f32; 3]>; JOINT_COUNT] = {
+    let mut out = [None; JOINT_COUNT];
+    let mut j = 0;
+    while j < JOINT_COUNT {
+        let (mut sum, mut n) = ([0.0f32; 3], 0u32);
+        let mut i = 0;
+        while i < MARKER_COUNT {
+            if PLACEMENT[i].parent == j {
+                let o = PLACEMENT[i].offset_per_bone_length;
+                sum = [sum[0] + o[0], sum[1] + o[1], sum[2] + o[2]];
+                n += 1;
+            }
+            i += 1;
+        }
+        if n > 0 {
+            let n = n as f32;
+            out[j] = Some([sum[0] / n, sum[1] / n, sum[2] / n]);
+        }
+        j += 1;
+    }
+    out
+};
 
 #[cfg(test)]
 mod tests {

@@ -461,8 +461,6 @@ pub struct Refiner {
     /// many fits taught it.
     subject_mm: [Vec3; MARKER_COUNT],
     subject_fits: [u16; MARKER_COUNT],
-    /// The joints as the model and the field put them, before this set's segment fits.
-    joints_before_fits: [Vec3; JOINT_COUNT],
 }
 
 /// The [`VISIBILITY`] column of a camera at `camera_world_mm` seen from a body at `hips`
@@ -611,7 +609,6 @@ impl Refiner {
             singles_released: false,
             subject_mm: MARKER_TEMPLATE_MM.map(Vec3::from),
             subject_fits: [0; MARKER_COUNT],
-            joints_before_fits: [Vec3::NAN; JOINT_COUNT],
         }
     }
 
@@ -915,9 +912,15 @@ impl Refiner {
             if self.config.segment_min_markers > 0 {
                 // Where the model and the field put the joints, for every pass's fits to be
                 // weighed with (`joint_model_sigma_mm`).
-                self.joints_before_fits = *joints;
-                fitted =
-                    self.fit_segments(cloud, camera_centres_world_mm, markers, joints, &mut stats);
+                let before_fits = *joints;
+                fitted = self.fit_segments(
+                    cloud,
+                    camera_centres_world_mm,
+                    markers,
+                    joints,
+                    &before_fits,
+                    &mut stats,
+                );
                 labelled = self.labelled_count();
                 // Further passes: the labels so far kept, the markers left unlabelled paired
                 // with the points left (within `segment_pass_gate_mm` of their places now),
@@ -940,6 +943,7 @@ impl Refiner {
                         camera_centres_world_mm,
                         markers,
                         joints,
+                        &before_fits,
                         &mut stats,
                     );
                     labelled = self.labelled_count();
@@ -1250,13 +1254,15 @@ impl Refiner {
     /// off its place loses its label and the fit is made again without it, once); its
     /// other markers and its fixed joints ([`SEGMENT_JOINTS`]) take their places in the fit
     /// (a joint on several fitted segments: their mean, weighted by the inverse square of
-    /// their spreads).
+    /// their spreads, and with `joint_model_sigma_mm` weighed with its place in
+    /// `before_fits`, the joints before the first pass's fits).
     fn fit_segments(
         &mut self,
         cloud: &[CloudPoint],
         camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
         markers: &mut [Vec3; MARKER_COUNT],
         joints: &mut [Vec3; JOINT_COUNT],
+        before_fits: &[Vec3; JOINT_COUNT],
         stats: &mut RefineStats,
     ) -> [Option<Similarity>; JOINT_COUNT] {
         let min = self.config.segment_min_markers as usize;
@@ -1462,7 +1468,7 @@ impl Refiner {
             .iter_mut()
             .zip(sum)
             .zip(weight)
-            .zip(self.joints_before_fits)
+            .zip(before_fits.iter().copied())
         {
             if w > 0.0 {
                 *j = if prior.is_finite() {
