@@ -146,5 +146,26 @@ fn the_config_file_turns_it_off_or_sets_it_and_a_flag_given_wins() {
     assert!(e.to_string().contains("label_gate"), "{e}");
     let e = with("[refine]\nfield_scale_mm = -1.0\n", false).unwrap_err();
     assert!(e.to_string().contains("field_scale_mm"), "{e}");
+    // `[model] subject` names a saved subject calibration; `--subject` wins over it.
+    std::fs::write(&cfg, "[model]\nsubject = \"/var/lib/democap/alice.json\"\n").unwrap();
+    let from_file = democap::config::settings(&RunArgs {
+        config: Some(cfg.clone()),
+        ..RunArgs::default()
+    })
+    .unwrap();
+    assert_eq!(
+        from_file.args.subject.as_deref(),
+        Some(std::path::Path::new("/var/lib/democap/alice.json"))
+    );
+    let flag = democap::config::settings(&RunArgs {
+        config: Some(cfg.clone()),
+        subject: Some("bob.json".into()),
+        ..RunArgs::default()
+    })
+    .unwrap();
+    assert_eq!(
+        flag.args.subject.as_deref(),
+        Some(std::path::Path::new("bob.json"))
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -78,6 +78,20 @@ pub struct RefineTotals {
     pub overflowed: u64,
 }
 
+/// Where each clip's subject calibration starts (`democap_core::refine`, step 11).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SubjectStart {
+    /// From the training split's template at each clip's first sample, as a new performer
+    /// in the box (the shipped numbers).
+    #[default]
+    Fresh,
+    /// From what a first pass over the same clip taught (its outputs discarded), as a
+    /// performer whose calibration was saved from a range-of-motion take and loaded
+    /// (`democap run --subject`): the ceiling of what loading a saved calibration gains,
+    /// since the teaching take here is the scored one.
+    TaughtByTheClip,
+}
+
 /// Refines every sample's predicted markers and joints with its raw cloud. Predictions need
 /// both markers and joints (the labelling pairs markers; joints follow them).
 pub fn refine_predictions(
@@ -86,6 +100,18 @@ pub fn refine_predictions(
     dropped: Option<&[u8]>,
     centres: &[Option<Vec3>; MAX_CAMERAS],
     config: RefineConfig,
+) -> Result<(Predictions, RefineTotals), String> {
+    refine_predictions_from(split, pred, dropped, centres, config, SubjectStart::Fresh)
+}
+
+/// [`refine_predictions`] with each clip's subject calibration starting as `start` says.
+pub fn refine_predictions_from(
+    split: &DatasetTruth,
+    pred: &Predictions,
+    dropped: Option<&[u8]>,
+    centres: &[Option<Vec3>; MAX_CAMERAS],
+    config: RefineConfig,
+    start: SubjectStart,
 ) -> Result<(Predictions, RefineTotals), String> {
     config.validate().map_err(|e| e.to_string())?;
     let (Some(markers), Some(joints)) = (&pred.markers, &pred.joints) else {
@@ -109,7 +135,8 @@ pub fn refine_predictions(
     let mut out_m = Vec::with_capacity(split.len());
     let mut out_j = Vec::with_capacity(split.len());
     let mut cloud = Vec::new();
-    for i in 0..split.len() {
+    // Sample `i` refined; its markers, joints and what the refinement did.
+    let mut refine_sample = |refiner: &mut Refiner, i: usize| {
         let drop = dropped.map_or(0, |d| d[i]);
         cloud.clear();
         for (p, m) in split.clouds[i].iter().zip(&split.cloud_camera_masks[i]) {
@@ -131,12 +158,24 @@ pub fn refine_predictions(
         let follows = i > 0
             && split.clip[i] == split.clip[i - 1]
             && split.sample_index[i] == split.sample_index[i - 1] + 1;
+        let s = refiner.refine(&cloud, centres, &mut m, &mut j, follows);
+        (m, j, s)
+    };
+    for i in 0..split.len() {
         // A clip is one subject's take: what the fits learnt of a subject starts afresh
         // with each clip, as for a new subject in the box.
-        if i > 0 && split.clip[i] != split.clip[i - 1] {
+        if i == 0 || split.clip[i] != split.clip[i - 1] {
             refiner.forget_subject();
+            if start == SubjectStart::TaughtByTheClip {
+                let end = (i..split.len())
+                    .find(|&k| split.clip[k] != split.clip[i])
+                    .unwrap_or(split.len());
+                for k in i..end {
+                    refine_sample(&mut refiner, k);
+                }
+            }
         }
-        let s = refiner.refine(&cloud, centres, &mut m, &mut j, follows);
+        let (m, j, s) = refine_sample(&mut refiner, i);
         totals.tracked += u64::from(s.tracked);
         totals.ray_tracked += u64::from(s.ray_tracked);
         totals.segments += u64::from(s.segments);

@@ -12,8 +12,8 @@ use democap_sim::RigConfig;
 use democap_tools::dataset::{DatasetOptions, Split, generate};
 use democap_tools::eval::{DatasetTruth, Predictions, evaluate};
 use democap_tools::refine::{
-    DROPPED_CAMERAS, camera_centres, dropped_cameras, refine_predictions, refine_tables,
-    tables_source,
+    DROPPED_CAMERAS, SubjectStart, camera_centres, dropped_cameras, refine_predictions,
+    refine_predictions_from, refine_tables, tables_source,
 };
 use glam::Vec3;
 
@@ -125,6 +125,38 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
         .count();
     let share = close as f64 / (truth.len() * MARKER_COUNT) as f64;
     assert!(share > 0.2, "{share:.3} of markers within 3 mm");
+
+    // Each clip's subject calibration taught by a first pass over the clip (a saved
+    // calibration loaded): the unmeasured markers go where this subject has them. Fresh is
+    // what `refine_predictions` does.
+    let from = |start| {
+        refine_predictions_from(
+            &truth,
+            &pred,
+            None,
+            &centres,
+            RefineConfig::default(),
+            start,
+        )
+        .unwrap()
+    };
+    let (fresh, _) = from(SubjectStart::Fresh);
+    assert_eq!(
+        (&fresh.markers, &fresh.joints),
+        (&refined.markers, &refined.joints)
+    );
+    let (taught, taught_totals) = from(SubjectStart::TaughtByTheClip);
+    assert!(taught_totals.subject_taught > 0);
+    let mt = evaluate("taught", &truth, &taught)
+        .unwrap()
+        .markers
+        .unwrap()
+        .mean_mm;
+    eprintln!("markers {ma:.2} mm fresh, {mt:.2} mm with the subject taught by the clip");
+    assert!(
+        mt < ma,
+        "markers {ma:.2} mm fresh, {mt:.2} taught by the clip"
+    );
 
     // With every camera but one removed there is nothing to triangulate, and without the
     // near single-camera points nothing moves.

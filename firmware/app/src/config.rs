@@ -22,6 +22,8 @@
 //! pool_mib = 16                           # memory reserved for the model's calls (0: none)
 //! view_threads = 1                        # 2: the back view on a thread of its own
 //! refine = true                           # false: send the model's output unrefined
+//! subject = "/var/lib/democap/alice.json" # optional: a saved subject calibration
+//!                                         # (`GET /subject`; democap::subject)
 //!
 //! [refine]                                # the refinement's settings, every key optional
 //! ray_gate_mm = 5.0                       # (democap_core::refine::RefineConfig; the
@@ -87,6 +89,7 @@ struct ModelSection {
     pool_mib: Option<u32>,
     view_threads: Option<u8>,
     refine: Option<bool>,
+    subject: Option<PathBuf>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -286,6 +289,11 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
                 && cli.no_refine == d.no_refine
             {
                 args.no_refine = !r;
+            }
+            if let Some(s) = m.subject
+                && cli.subject.is_none()
+            {
+                args.subject = Some(s);
             }
         }
         if let Some(r) = file.refine {

@@ -7,14 +7,19 @@
 //!   recording state.
 //! - `GET /config`: the running configuration.
 //! - `POST /recording/start`, `POST /recording/stop`: record the pose stream on the box.
+//! - `GET /subject`: the subject calibration so far, as a file (`crate::subject`) to keep
+//!   for this performer; `PUT /subject` with such a file starts from it; `POST
+//!   /subject/reset` starts from the training split's template (a new performer). These
+//!   reach the solve thread through a mutex it only `try_lock`s and an atomic flag.
 //!
 //! Anything else gets a 4xx with a JSON error.
 
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use democap_core::refine::SubjectCalibration;
 use serde::Serialize;
 
 /// One camera in the status.
@@ -38,6 +43,42 @@ pub struct CameraStatus {
     pub losses: u64,
     pub rejoins: u64,
     pub last_loss: String,
+}
+
+/// The subject calibration in the status (`democap_core::refine`, step 11).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SubjectStatus {
+    /// Markers whose place on their segment fits have taught (of `markers_with_template`).
+    pub taught_markers: usize,
+    pub markers_with_template: usize,
+    /// Segments with a taught marker (of `segments_with_template`).
+    pub taught_segments: usize,
+    pub segments_with_template: usize,
+    /// The farthest a taught marker sits from the training split's template, mm.
+    pub largest_offset_mm: f64,
+    /// Segment fits per solved frame set that taught the calibration, this interval.
+    pub teaching_fits_per_set: f64,
+    /// Calibrations loaded (`--subject`, `PUT /subject`) and resets since start.
+    pub loads: u64,
+    pub resets: u64,
+}
+
+impl SubjectStatus {
+    pub fn of(s: &SubjectCalibration, teaching_fits_per_set: f64, loads: u64, resets: u64) -> Self {
+        let (taught_segments, segments_with_template) = s.taught_segments();
+        Self {
+            taught_markers: s.taught_markers(),
+            markers_with_template: (0..democap_core::body::MARKER_COUNT)
+                .filter(|&i| SubjectCalibration::has_template(i))
+                .count(),
+            taught_segments,
+            segments_with_template,
+            largest_offset_mm: f64::from(s.largest_offset_mm()),
+            teaching_fits_per_set,
+            loads,
+            resets,
+        }
+    }
 }
 
 /// What `GET /status` returns.
@@ -73,6 +114,8 @@ pub struct Status {
     /// segments it fitted to measured markers (0 without the model or with `--no-refine`).
     pub measured_markers_per_set: f64,
     pub segments_per_set: f64,
+    /// The subject calibration; `null` when no refinement runs.
+    pub subject: Option<SubjectStatus>,
     pub model_failures: u64,
     /// Frame sets dropped between capture and solve because the solver was behind.
     pub dropped_frame_sets: u64,
@@ -97,6 +140,17 @@ pub struct Shared {
     pub output_swap: Mutex<Option<crate::output::OutputSwap>>,
     /// Set when `output_swap` holds a swap; the emitter checks it once per frame.
     pub output_swap_ready: AtomicBool,
+    /// The refinement's subject calibration as the solve thread last left it (`None`: no
+    /// refinement runs).
+    pub subject: Mutex<Option<SubjectCalibration>>,
+    /// A calibration to start from (`PUT /subject`), checked; `subject_load_ready` says
+    /// it is there.
+    pub subject_load: Mutex<Option<SubjectCalibration>>,
+    pub subject_load_ready: AtomicBool,
+    pub subject_reset_requested: AtomicBool,
+    /// Loads and resets the solve thread applied.
+    pub subject_loads: AtomicU64,
+    pub subject_resets: AtomicU64,
 }
 
 fn json_response(code: u16, body: String) -> tiny_http::Response<std::io::Cursor<Vec<u8>>> {
@@ -123,12 +177,12 @@ pub fn start_http(addr: SocketAddr, shared: Arc<Shared>) -> Result<SocketAddr, S
         .name("democap-http".into())
         .spawn(move || {
             while !shared.stop.load(Ordering::Relaxed) {
-                let request = match server.recv_timeout(Duration::from_millis(200)) {
+                let mut request = match server.recv_timeout(Duration::from_millis(200)) {
                     Ok(Some(r)) => r,
                     Ok(None) => continue,
                     Err(_) => break,
                 };
-                let response = handle(&request, &shared);
+                let response = handle(&mut request, &shared);
                 let _ = request.respond(response);
             }
         })
@@ -136,13 +190,79 @@ pub fn start_http(addr: SocketAddr, shared: Arc<Shared>) -> Result<SocketAddr, S
     Ok(bound)
 }
 
+/// Why the subject endpoints have nothing to act on.
+const NO_SUBJECT: &str =
+    "no subject calibration: the refinement is not running (--no-refine, or --model off)";
+
+/// A `PUT /subject` body, checked: the calibration, or the status and error to answer.
+fn read_subject(request: &mut tiny_http::Request) -> Result<SubjectCalibration, (u16, String)> {
+    use std::io::Read;
+    let mut body = Vec::new();
+    let limit = crate::subject::MAX_FILE_BYTES as u64;
+    request
+        .as_reader()
+        .take(limit + 1)
+        .read_to_end(&mut body)
+        .map_err(|e| (400, format!("cannot read the request body: {e}")))?;
+    if body.len() as u64 > limit {
+        return Err((
+            413,
+            format!("a subject calibration is at most {limit} bytes"),
+        ));
+    }
+    let text = std::str::from_utf8(&body)
+        .map_err(|_| (400, "the subject calibration is not UTF-8 text".to_string()))?;
+    crate::subject::parse(text).map_err(|e| (400, e))
+}
+
 fn handle(
-    request: &tiny_http::Request,
+    request: &mut tiny_http::Request,
     shared: &Shared,
 ) -> tiny_http::Response<std::io::Cursor<Vec<u8>>> {
     use tiny_http::Method;
-    let path = request.url().split('?').next().unwrap_or("");
-    match (request.method(), path) {
+    let path = request.url().split('?').next().unwrap_or("").to_string();
+    let path = path.as_str();
+    let refining = || shared.subject.lock().map(|s| s.is_some()).unwrap_or(false);
+    match (request.method().clone(), path) {
+        (Method::Get, "/subject") => match shared.subject.lock() {
+            Ok(s) => match s.as_ref() {
+                Some(s) => json_response(200, crate::subject::to_json(s)),
+                None => error(409, NO_SUBJECT),
+            },
+            Err(_) => error(503, "the subject calibration is being updated; retry"),
+        },
+        (Method::Put, "/subject") => {
+            if !refining() {
+                return error(409, NO_SUBJECT);
+            }
+            match read_subject(request) {
+                Ok(s) => {
+                    let taught = s.taught_markers();
+                    match shared.subject_load.lock() {
+                        Ok(mut slot) => *slot = Some(s),
+                        Err(_) => {
+                            return error(503, "a subject calibration is being loaded; retry");
+                        }
+                    }
+                    shared.subject_load_ready.store(true, Ordering::Release);
+                    json_response(
+                        202,
+                        serde_json::json!({ "subject": "loading", "taught_markers": taught })
+                            .to_string(),
+                    )
+                }
+                Err((code, message)) => error(code, &message),
+            }
+        }
+        (Method::Post, "/subject/reset") => {
+            if !refining() {
+                return error(409, NO_SUBJECT);
+            }
+            shared
+                .subject_reset_requested
+                .store(true, Ordering::Release);
+            json_response(202, r#"{"subject":"resetting"}"#.into())
+        }
         (Method::Get, "/status") => match shared.status.lock() {
             Ok(s) => match serde_json::to_string(&*s) {
                 Ok(body) => json_response(200, body),
@@ -162,13 +282,20 @@ fn handle(
             shared.recording_requested.store(false, Ordering::Relaxed);
             json_response(202, r#"{"recording":"stopping"}"#.into())
         }
-        (_, "/status" | "/config" | "/recording/start" | "/recording/stop") => error(
+        (
+            _,
+            "/status" | "/config" | "/recording/start" | "/recording/stop" | "/subject"
+            | "/subject/reset",
+        ) => error(
             405,
             &format!("{} is not allowed on {path}", request.method()),
         ),
         _ => error(
             404,
-            &format!("no endpoint {path}: GET /status, GET /config, POST /recording/start|stop"),
+            &format!(
+                "no endpoint {path}: GET /status, GET /config, POST /recording/start|stop, \
+                 GET|PUT /subject, POST /subject/reset"
+            ),
         ),
     }
 }

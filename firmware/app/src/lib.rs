@@ -20,6 +20,7 @@ pub mod output;
 pub mod real;
 pub mod run;
 pub mod selftest;
+pub mod subject;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct RunArgs {
@@ -44,6 +45,11 @@ pub struct RunArgs {
     /// labelled, the rest and the joints follow them).
     #[arg(long)]
     pub no_refine: bool,
+    /// A subject calibration saved from a box (`GET /subject`, `democap::subject`): the
+    /// refinement starts from where this performer's markers sit instead of the training
+    /// split's template, and goes on learning from there.
+    #[arg(long)]
+    pub subject: Option<PathBuf>,
     /// Rig description (TOML) for the simulated rig; the built-in four-camera cross if not
     /// given.
     #[arg(long)]
@@ -118,6 +124,7 @@ impl Default for RunArgs {
             model_sha256: None,
             view_threads: 1,
             no_refine: false,
+            subject: None,
             rig: None,
             frames: None,
             set_deadline_ms: None,

@@ -37,7 +37,7 @@ use glam::Vec3;
 
 use crate::capture::{CameraThreads, Collected, Fault};
 use crate::config::ModelChoice;
-use crate::control::{CameraStatus, Shared, Status, start_discovery, start_http};
+use crate::control::{CameraStatus, Shared, Status, SubjectStatus, start_discovery, start_http};
 use crate::field::{HealthMonitor, LedChoice, spawn_led};
 use crate::hot::{Handoff, Job, Role, Solver, set_role, with_role};
 use crate::output::{OutputSwap, PoseSender, Recorder, encode_frame};
@@ -261,6 +261,8 @@ struct EmitStats {
     single_camera_markers: u64,
     /// Body segments the refinement fitted to measured markers, summed over the solved sets.
     fitted_segments: u64,
+    /// Segment fits that taught the subject calibration, summed over the solved sets.
+    subject_taught: u64,
     /// Allocations inside one model call: fewest and most seen (with the counting allocator).
     model_allocations_min: u64,
     model_allocations_max: u64,
@@ -293,6 +295,7 @@ impl Default for EmitStats {
             measured_markers: 0,
             single_camera_markers: 0,
             fitted_segments: 0,
+            subject_taught: 0,
             model_allocations_min: u64::MAX,
             model_allocations_max: 0,
             pool_allocations_min: u64::MAX,
@@ -372,6 +375,11 @@ pub struct RunReport {
     /// Configuration reloads applied (SIGHUP), and refused.
     pub reloads: u64,
     pub reloads_refused: u64,
+    /// The refinement's subject calibration at the end (`None` without refinement), and the
+    /// loads and resets applied.
+    pub subject: Option<democap_core::refine::SubjectCalibration>,
+    pub subject_loads: u64,
+    pub subject_resets: u64,
 }
 
 /// The camera poses in use and what `/status` says of them.
@@ -506,6 +514,7 @@ fn prepare_reload(
     if new.model != running.model
         || a.view_threads != r.view_threads
         || a.no_refine != r.no_refine
+        || a.subject != r.subject
         || new.refine != running.refine
         || new.model_pool_mib != running.model_pool_mib
     {
@@ -706,6 +715,40 @@ pub const WARM_UP_FRAMES: u64 = 100;
 /// Boxes in the capture -> solve hand-off: one being filled, one being solved, one waiting.
 const HANDOFF_CAPACITY: usize = 3;
 
+/// A reset or a calibration the control endpoint asked for, applied to the refinement
+/// before the next frame set (the log line is said outside the counted hot loop).
+fn follow_subject_requests(solver: &mut Solver, shared: &Shared) {
+    let Some(r) = solver.refiner.as_mut() else {
+        return;
+    };
+    if shared.subject_reset_requested.swap(false, Ordering::AcqRel) {
+        r.forget_subject();
+        shared.subject_resets.fetch_add(1, Ordering::Relaxed);
+        with_role(Role::Other, || {
+            eprintln!("democap: subject calibration reset: the training template again");
+        });
+    }
+    if shared.subject_load_ready.swap(false, Ordering::AcqRel) {
+        let loaded = match shared.subject_load.lock() {
+            Ok(mut g) => g.take(),
+            Err(_) => None,
+        };
+        if let Some(s) = loaded {
+            let result = r.set_subject(&s);
+            if result.is_ok() {
+                shared.subject_loads.fetch_add(1, Ordering::Relaxed);
+            }
+            with_role(Role::Other, || match result {
+                Ok(()) => eprintln!(
+                    "democap: subject calibration loaded: {} of its markers taught",
+                    s.taught_markers()
+                ),
+                Err(e) => eprintln!("democap: subject calibration refused: {e}"),
+            });
+        }
+    }
+}
+
 /// The solve thread: model -> frame -> out, until the hand-off closes.
 fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitter) -> Emitter {
     let clock = MonotonicClock;
@@ -718,6 +761,7 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
             continue;
         };
         emitter.follow_recording_request();
+        follow_subject_requests(&mut solver, &emitter.shared);
         let mut flags = job.flags;
         let before = crate::hot::MODEL_ALLOCATIONS.load(Ordering::Relaxed);
         let before_pool = crate::hot::POOL_ALLOCATIONS.load(Ordering::Relaxed);
@@ -744,6 +788,13 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
                 eprintln!("democap: model failed on frame {}: {e}", job.sequence);
             }
         }
+        if solved
+            && let Some(r) = solver.refiner.as_ref()
+            && let Ok(mut g) = emitter.shared.subject.try_lock()
+        {
+            // A copy of fixed arrays: no allocation. A busy lock waits for the next set.
+            *g = Some(r.subject());
+        }
         let errors = if solved {
             solver.truth_errors_mm(&job)
         } else {
@@ -761,6 +812,7 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
                 st.measured_markers += u64::from(solver.last_refine.labelled);
                 st.single_camera_markers += u64::from(solver.last_refine.labelled_single_camera);
                 st.fitted_segments += u64::from(solver.last_refine.segments);
+                st.subject_taught += u64::from(solver.last_refine.subject_taught);
                 if errors.0.is_finite() && errors.1.is_finite() {
                     st.marker_error_mm_sum += errors.0 as f64;
                     st.joint_error_mm_sum += errors.1 as f64;
@@ -960,8 +1012,24 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         }
     };
     let mut solver = load_model(&settings.model, args.view_threads, cfg.frame_rate_hz)?;
+    if args.subject.is_some() && (solver.is_none() || args.no_refine) {
+        return Err(AppError::Config(
+            "--subject (model.subject) needs the refinement: a model, without --no-refine".into(),
+        ));
+    }
     if let Some(s) = solver.as_mut() {
         s.refiner = (!args.no_refine).then(|| Box::new(Refiner::new(settings.refine)));
+        if let (Some(path), Some(r)) = (&args.subject, s.refiner.as_mut()) {
+            let subject = crate::subject::load(path)?;
+            r.set_subject(&subject).map_err(|e| {
+                AppError::Data(format!("subject calibration {}: {e}", path.display()))
+            })?;
+            eprintln!(
+                "democap: subject calibration {}: {} of its markers taught",
+                path.display(),
+                subject.taught_markers()
+            );
+        }
         s.fail_every = faults.iter().find_map(|f| match f {
             Fault::ModelFail { every } => Some(*every),
             _ => None,
@@ -1106,6 +1174,14 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         ),
     }
     let shared = Arc::new(Shared::default());
+    if let Some(r) = solver.as_ref().and_then(|s| s.refiner.as_ref())
+        && let Ok(mut g) = shared.subject.lock()
+    {
+        *g = Some(r.subject());
+        if args.subject.is_some() {
+            shared.subject_loads.store(1, Ordering::Relaxed);
+        }
+    }
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, stop.clone())
@@ -1829,6 +1905,16 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     not_solved_frames: st.not_solved,
                     measured_markers_per_set: st.per_solved(st.measured_markers),
                     segments_per_set: st.per_solved(st.fitted_segments),
+                    subject: shared.subject.lock().ok().and_then(|g| {
+                        g.as_ref().map(|s| {
+                            SubjectStatus::of(
+                                s,
+                                st.per_solved(st.subject_taught),
+                                shared.subject_loads.load(Ordering::Relaxed),
+                                shared.subject_resets.load(Ordering::Relaxed),
+                            )
+                        })
+                    }),
                     model_failures: st.model_failures,
                     dropped_frame_sets: dropped,
                     state: health.health().as_str().into(),
@@ -1927,6 +2013,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     .map_or(0, |r| r.switches.load(Ordering::Relaxed)),
                 reloads,
                 reloads_refused,
+                subject: shared.subject.lock().ok().and_then(|g| *g),
+                subject_loads: shared.subject_loads.load(Ordering::Relaxed),
+                subject_resets: shared.subject_resets.load(Ordering::Relaxed),
             }
         }
         Err(_) => RunReport {

@@ -115,6 +115,22 @@ fn status_recording_errors_and_discovery() {
     let (code, err) = http(http_port, "POST", "/status");
     assert_eq!(code, 405);
     assert!(err["error"].is_string());
+    // No refinement runs with the simulator's truth for a model: no subject calibration.
+    assert!(status["subject"].is_null(), "{status}");
+    for (method, path) in [
+        ("GET", "/subject"),
+        ("PUT", "/subject"),
+        ("POST", "/subject/reset"),
+    ] {
+        let (code, err) = http(http_port, method, path);
+        assert_eq!(code, 409, "{method} {path}: {err}");
+        assert!(
+            err["error"].as_str().unwrap().contains("refinement"),
+            "{err}"
+        );
+    }
+    let (code, _) = http(http_port, "DELETE", "/subject");
+    assert_eq!(code, 405);
     let (code, _) = http(http_port, "POST", "/recording/start");
     assert_eq!(code, 202);
     let status = poll(&|s| s["recorded_frames"].as_u64().unwrap_or(0) > 12);

@@ -463,6 +463,165 @@ pub struct Refiner {
     subject_fits: [u16; MARKER_COUNT],
 }
 
+/// A loaded subject calibration may move a marker at most this far from its place in the
+/// training split's template, mm (suit jitter is about 10 mm; a marker put on another
+/// segment or a file of another layout is farther).
+pub const SUBJECT_MAX_OFFSET_MM: f32 = 60.0;
+
+/// What the fits have taught about the subject (step 11), to show, save and load again
+/// (a performer's calibration kept from a range-of-motion take, as a capture studio keeps
+/// one per performer).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SubjectCalibration {
+    /// Per marker: its place in its segment's template, mm (the training split's
+    /// [`MARKER_TEMPLATE_MM`] until fits teach it; zero for a marker of a segment of fewer
+    /// than three markers, which has no template).
+    pub template_mm: [Vec3; MARKER_COUNT],
+    /// Per marker: how many fits taught its place (0: the training split's).
+    pub fits: [u16; MARKER_COUNT],
+}
+
+impl SubjectCalibration {
+    /// The training split's templates, nothing taught.
+    pub fn training() -> Self {
+        Self {
+            template_mm: MARKER_TEMPLATE_MM.map(Vec3::from),
+            fits: [0; MARKER_COUNT],
+        }
+    }
+
+    /// Whether marker `i`'s segment has a template (three markers or more).
+    pub fn has_template(i: usize) -> bool {
+        MARKER_SEGMENT
+            .get(i)
+            .is_some_and(|&s| segment_members(s as usize).nth(2).is_some())
+    }
+
+    /// Markers whose place fits have taught.
+    pub fn taught_markers(&self) -> usize {
+        self.fits.iter().filter(|&&n| n > 0).count()
+    }
+
+    /// Segments (of those with a template) with at least one marker taught, and how many
+    /// segments have a template.
+    pub fn taught_segments(&self) -> (usize, usize) {
+        let mut taught = 0;
+        let mut with_template = 0;
+        for segment in 0..JOINT_COUNT {
+            let mut members = segment_members(segment);
+            if members.clone().nth(2).is_none() {
+                continue;
+            }
+            with_template += 1;
+            if members.any(|i| self.fits[i] > 0) {
+                taught += 1;
+            }
+        }
+        (taught, with_template)
+    }
+
+    /// The farthest any marker sits from its place in the training split's template, mm.
+    pub fn largest_offset_mm(&self) -> f32 {
+        self.template_mm
+            .iter()
+            .zip(MARKER_TEMPLATE_MM)
+            .map(|(t, m)| t.distance(Vec3::from(m)))
+            .fold(0.0, f32::max)
+    }
+
+    /// Each segment's template put back onto the training split's place, turn and size by
+    /// a similarity (what the calibration does after each fit teaches it, so the joints'
+    /// places in the template, [`SEGMENT_JOINTS`], keep their meaning): what a loaded
+    /// calibration is used as. A calibration so aligned stays as it is.
+    pub fn aligned(&self) -> Self {
+        let mut out = *self;
+        for segment in 0..JOINT_COUNT {
+            if segment_members(segment).nth(2).is_none() {
+                continue;
+            }
+            let mut moved = out.template_mm;
+            align_segment(&mut moved, segment);
+            // A segment already in place keeps its exact values (a saved file loads as
+            // it was saved).
+            if segment_members(segment).any(|i| moved[i].distance(out.template_mm[i]) > 0.01) {
+                for i in segment_members(segment) {
+                    out.template_mm[i] = moved[i];
+                }
+            }
+        }
+        out
+    }
+
+    /// Checks a calibration before it is used: every place finite, none farther than
+    /// [`SUBJECT_MAX_OFFSET_MM`] from the training split's, and none taught for a marker
+    /// without a template.
+    pub fn validate(&self) -> Result<(), SubjectError> {
+        for (marker, (t, m)) in self.template_mm.iter().zip(MARKER_TEMPLATE_MM).enumerate() {
+            if !t.is_finite() {
+                return Err(SubjectError::NotFinite { marker });
+            }
+            if !Self::has_template(marker) {
+                if *t != Vec3::from(m) || self.fits[marker] != 0 {
+                    return Err(SubjectError::NoTemplate { marker });
+                }
+                continue;
+            }
+            let offset_mm = t.distance(Vec3::from(m));
+            if offset_mm > SUBJECT_MAX_OFFSET_MM {
+                return Err(SubjectError::TooFar { marker, offset_mm });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `segment`'s places in `template_mm` put onto the training split's template by a
+/// similarity (the same place, turn and size).
+fn align_segment(template_mm: &mut [Vec3; MARKER_COUNT], segment: usize) {
+    let pairs =
+        segment_members(segment).map(|i| (template_mm[i], Vec3::from(MARKER_TEMPLATE_MM[i])));
+    if let Some(back) = segment::fit_similarity(pairs, true) {
+        for i in segment_members(segment) {
+            template_mm[i] = back.apply(template_mm[i]);
+        }
+    }
+}
+
+/// Why a subject calibration cannot be used (`marker`: its index in the 53-marker layout).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SubjectError {
+    NotFinite { marker: usize },
+    TooFar { marker: usize, offset_mm: f32 },
+    NoTemplate { marker: usize },
+}
+
+impl core::fmt::Display for SubjectError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let name = |m: usize| crate::body::MARKER_LABELS.get(m).copied().unwrap_or("?");
+        match *self {
+            Self::NotFinite { marker } => {
+                write!(
+                    f,
+                    "marker {} has a place that is not a number",
+                    name(marker)
+                )
+            }
+            Self::TooFar { marker, offset_mm } => write!(
+                f,
+                "marker {} sits {offset_mm:.1} mm from its place in the training template, \
+                 more than {SUBJECT_MAX_OFFSET_MM} mm: not this marker layout",
+                name(marker)
+            ),
+            Self::NoTemplate { marker } => write!(
+                f,
+                "marker {} is on a segment of fewer than three markers, which has no \
+                 template to calibrate",
+                name(marker)
+            ),
+        }
+    }
+}
+
 /// The [`VISIBILITY`] column of a camera at `camera_world_mm` seen from a body at `hips`
 /// facing `forward` (both horizontal): bin `k` holds the angles from the facing direction
 /// to the camera (counter-clockwise seen from above) in `[-180 + 30 k, -180 + 30 (k + 1))`
@@ -624,6 +783,25 @@ impl Refiner {
         self.subject_mm.get(i).copied()
     }
 
+    /// What the fits have taught about the subject so far.
+    pub fn subject(&self) -> SubjectCalibration {
+        SubjectCalibration {
+            template_mm: self.subject_mm,
+            fits: self.subject_fits,
+        }
+    }
+
+    /// Starts from a saved subject calibration (checked first; nothing changes when it is
+    /// refused), [aligned](SubjectCalibration::aligned). Its fit counts above
+    /// `subject_max_fits` count as that many.
+    pub fn set_subject(&mut self, subject: &SubjectCalibration) -> Result<(), SubjectError> {
+        subject.validate()?;
+        self.subject_mm = subject.aligned().template_mm;
+        let most = self.config.subject_max_fits;
+        self.subject_fits = subject.fits.map(|n| n.min(most));
+        Ok(())
+    }
+
     /// Subject calibration (`subject_min_markers`): each segment fitted in this frame set
     /// with enough markers labelled on two cameras' points, each within
     /// `segment_residual_mm` of its fitted place, moves those markers' template places
@@ -671,13 +849,7 @@ impl Refiner {
                 self.subject_fits[*i] = n.saturating_add(1).min(c.subject_max_fits);
             }
             // Back onto the training split's template: the same place, turn and size.
-            let pairs = segment_members(segment)
-                .map(|i| (self.subject_mm[i], Vec3::from(MARKER_TEMPLATE_MM[i])));
-            if let Some(back) = segment::fit_similarity(pairs, true) {
-                for i in segment_members(segment) {
-                    self.subject_mm[i] = back.apply(self.subject_mm[i]);
-                }
-            }
+            align_segment(&mut self.subject_mm, segment);
         }
         taught_segments
     }
@@ -2001,13 +2173,96 @@ mod tests {
             (r_learnt - r_train).abs() < 0.02 * r_train,
             "{r_learnt} {r_train}"
         );
+        // What was learnt, saved and loaded into a fresh refiner, places them as well.
+        let saved = learning.subject();
+        assert_eq!(saved.taught_markers(), members.len());
+        let (taught, with_template) = saved.taught_segments();
+        assert_eq!(taught, 1);
+        assert!(with_template >= 9, "{with_template}");
+        assert!(saved.largest_offset_mm() > 3.0 && saved.largest_offset_mm() < 8.0);
+        assert!(
+            members
+                .iter()
+                .all(|&i| saved.fits[i] > 0 && saved.fits[i] <= 50)
+        );
+        let mut loaded = Refiner::new(RefineConfig::default());
+        loaded.set_subject(&saved).unwrap();
+        assert_eq!(loaded.subject(), saved);
+        let from_file = frame_set(&mut loaded, 12, 4);
+        assert!(from_file < 1.0, "{from_file} mm with the loaded subject");
         // A new subject starts from the training split's template again.
         learning.forget_subject();
+        assert_eq!(learning.subject(), SubjectCalibration::training());
         assert_eq!(
             learning.subject_template_mm(members[0]),
             Some(Vec3::from(MARKER_TEMPLATE_MM[members[0]]))
         );
         assert!(frame_set(&mut learning, 13, 4) > 3.0);
+    }
+
+    #[test]
+    fn a_subject_calibration_that_cannot_be_this_layout_is_refused_and_changes_nothing() {
+        let offset = |s: &SubjectCalibration, i: usize| {
+            s.template_mm[i].distance(Vec3::from(MARKER_TEMPLATE_MM[i]))
+        };
+        let mut r = Refiner::new(RefineConfig {
+            subject_max_fits: 20,
+            ..RefineConfig::default()
+        });
+        let head = segment_members(joint::HEAD).next().unwrap();
+        // The right upper arm has two markers: no template.
+        let arm = segment_members(joint::RIGHT_ARM).next().unwrap();
+        assert!(SubjectCalibration::has_template(head));
+        assert!(!SubjectCalibration::has_template(arm));
+        let mut good = SubjectCalibration::training();
+        good.template_mm[head] += Vec3::new(0.0, 8.0, 0.0);
+        good.fits[head] = 400;
+        r.set_subject(&good).unwrap();
+        // Fit counts past the average's length count as that length.
+        assert_eq!(r.subject().fits[head], 20);
+        // It is used aligned onto the training template: the part of the move a similarity
+        // explains (here, most of a shift of the head's centre) is taken out; aligned again,
+        // it stays.
+        let aligned = good.aligned();
+        assert_eq!(r.subject().template_mm, aligned.template_mm);
+        let kept = offset(&aligned, head);
+        assert!(kept > 1.0 && kept < 8.0, "{kept}");
+        assert_eq!(aligned.aligned(), aligned);
+        assert_eq!(
+            SubjectCalibration::training().aligned(),
+            SubjectCalibration::training()
+        );
+        let before = r.subject();
+        let refused = |s: &SubjectCalibration| {
+            let mut r2 = Refiner::new(RefineConfig::default());
+            r2.set_subject(&before).unwrap();
+            let e = r2.set_subject(s).unwrap_err();
+            assert_eq!(r2.subject(), before, "{e:?} changed the subject");
+            e
+        };
+        let mut far = good;
+        far.template_mm[head] += Vec3::new(70.0, 0.0, 0.0);
+        let e = refused(&far);
+        assert!(
+            matches!(e, SubjectError::TooFar { marker, .. } if marker == head),
+            "{e:?}"
+        );
+        let mut text: heapless::String<256> = heapless::String::new();
+        let _ = core::fmt::write(&mut text, format_args!("{e}"));
+        assert!(text.contains(crate::body::MARKER_LABELS[head]), "{text}");
+        assert!(text.contains("mm"), "{text}");
+        let mut nan = good;
+        nan.template_mm[head].x = f32::NAN;
+        assert_eq!(refused(&nan), SubjectError::NotFinite { marker: head });
+        let mut untemplated = good;
+        untemplated.fits[arm] = 3;
+        assert_eq!(
+            refused(&untemplated),
+            SubjectError::NoTemplate { marker: arm }
+        );
+        let mut moved = good;
+        moved.template_mm[arm] += Vec3::ONE;
+        assert_eq!(refused(&moved), SubjectError::NoTemplate { marker: arm });
     }
 
     #[test]

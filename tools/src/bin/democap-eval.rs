@@ -63,6 +63,11 @@ enum Command {
         /// the top level); default the box's defaults.
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Where each clip's subject calibration starts: `fresh` (the training split's
+        /// template, a new performer: the shipped numbers) or `taught-by-the-clip` (what a
+        /// first pass over the same clip taught: a saved calibration loaded, at its best).
+        #[arg(long, default_value = "fresh")]
+        subject: String,
     },
     /// Count the refinement's tables (visibility prior, body distances) on a split (the
     /// training split) and write them as the Rust source of `firmware/core/src/refine/tables.rs`.
@@ -130,8 +135,21 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
             rig,
             every,
             config,
+            subject,
         } => {
-            use democap_tools::refine::{camera_centres, dropped_cameras, refine_predictions};
+            use democap_tools::refine::{
+                SubjectStart, camera_centres, dropped_cameras, refine_predictions_from,
+            };
+            let start = match subject.as_str() {
+                "fresh" => SubjectStart::Fresh,
+                "taught-by-the-clip" => SubjectStart::TaughtByTheClip,
+                other => {
+                    return Err((
+                        64,
+                        format!("--subject {other}: expected fresh or taught-by-the-clip"),
+                    ));
+                }
+            };
             let settings = match &config {
                 Some(p) => {
                     let text = std::fs::read_to_string(p)
@@ -149,9 +167,15 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
                 .map_err(|e| (64, e))?;
             let pred = Predictions::load(&predictions).map_err(|e| (66, e))?;
             let dropped = dropped_cameras(&predictions, truth.len()).map_err(|e| (65, e))?;
-            let (refined, totals) =
-                refine_predictions(&truth, &pred, dropped.as_deref(), &centres, settings)
-                    .map_err(|e| (65, e))?;
+            let (refined, totals) = refine_predictions_from(
+                &truth,
+                &pred,
+                dropped.as_deref(),
+                &centres,
+                settings,
+                start,
+            )
+            .map_err(|e| (65, e))?;
             refined.save(&out).map_err(|e| (73, e))?;
             let n = totals.samples.max(1) as f64;
             eprintln!(
