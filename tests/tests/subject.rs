@@ -1,6 +1,6 @@
 //! The subject calibration of a running box: learnt from the simulated performer, shown in
-//! `/status`, saved with `GET /subject`, given back with `PUT /subject` or `--subject FILE`,
-//! and reset with `POST /subject/reset`; bad files refused with the problem named and
+//! `/status`, saved with `GET /subject` or `POST /subject/save` (to the `--subject` file),
+//! given back with `PUT /subject` or `--subject FILE`, and reset with `POST /subject/reset`; bad files refused with the problem named and
 //! nothing changed. (What the calibration gains in accuracy is measured by `democap-eval
 //! refine` on the splits, model/README.md, not here.)
 
@@ -111,9 +111,16 @@ fn model_args(frames: u64) -> RunArgs {
 fn the_box_learns_the_subject_and_saves_loads_and_resets_it_over_http() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let port = free_port();
+    // The performer's file, not there yet: the box learns from the training template.
+    let dir = std::env::temp_dir().join(format!("democap-subject-http-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("performer.json");
+    let f = file.clone();
     let runner = std::thread::spawn(move || {
         democap::run::run_with_report(&RunArgs {
             http: format!("127.0.0.1:{port}"),
+            subject: Some(f),
             ..model_args(300)
         })
     });
@@ -147,6 +154,8 @@ fn the_box_learns_the_subject_and_saves_loads_and_resets_it_over_http() {
     let offset = subject["largest_offset_mm"].as_f64().unwrap();
     assert!(offset > 0.0 && offset < 60.0, "{s}");
     assert_eq!(subject["loads"], 0);
+    assert_eq!(subject["file"], file.display().to_string());
+    assert!(!file.exists());
     // Saved: a file that reads back, with what the status said.
     let (code, saved) = http(port, "GET", "/subject", "");
     assert_eq!(code, 200, "{saved}");
@@ -186,9 +195,17 @@ fn the_box_learns_the_subject_and_saves_loads_and_resets_it_over_http() {
     );
     let (code, e) = http(port, "GET", "/subject/reset", "");
     assert_eq!(code, 405, "{e}");
+    // Saved to the performer's file, whole, for the next start (`--subject` loads it).
+    let (code, answer) = http(port, "POST", "/subject/save", "");
+    assert_eq!(code, 200, "{answer}");
+    assert_eq!(json(&answer)["file"], file.display().to_string());
+    let kept = democap::subject::load(&file).unwrap().unwrap();
+    assert!(kept.validate().is_ok());
+    poll("the save", &|s| s["saves"] == 1);
     let report = runner.join().unwrap().unwrap();
     assert_eq!((report.subject_loads, report.subject_resets), (1, 1));
     assert!(report.subject.is_some());
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -211,13 +228,21 @@ fn a_subject_file_given_at_start_is_used_and_a_bad_one_stops_the_box_with_its_re
         "the foot marker is {foot} mm off the template, loaded {loaded}"
     );
 
-    let fails = |args: RunArgs| democap::run::run_with_report(&args).unwrap_err();
-    let e = fails(RunArgs {
+    // A performer without a file yet: the box runs, learning from the training template.
+    let fresh = democap::run::run_with_report(&RunArgs {
         subject: Some(dir.join("nobody.json")),
+        ..model_args(5)
+    })
+    .unwrap();
+    assert_eq!(fresh.subject_loads, 0);
+    let fails = |args: RunArgs| democap::run::run_with_report(&args).unwrap_err();
+    // A file that is there but cannot be read (a folder), or is not a calibration, stops
+    // the box with the reason.
+    let e = fails(RunArgs {
+        subject: Some(dir.clone()),
         ..model_args(5)
     });
     assert_eq!(e.exit_code(), 66, "{e}");
-    assert!(e.to_string().contains("nobody.json"), "{e}");
     let bad = dir.join("bad.json");
     let mut far = moved;
     far.template_mm[foot_marker] =

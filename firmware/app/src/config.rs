@@ -22,8 +22,9 @@
 //! pool_mib = 16                           # memory reserved for the model's calls (0: none)
 //! view_threads = 1                        # 2: the back view on a thread of its own
 //! refine = true                           # false: send the model's output unrefined
-//! subject = "/var/lib/democap/alice.json" # optional: a saved subject calibration
-//!                                         # (`GET /subject`; democap::subject)
+//! subject = "/var/lib/democap/alice.json" # optional: this performer's subject calibration
+//!                                         # (loaded when there, written by POST
+//!                                         # /subject/save; democap::subject)
 //!
 //! [refine]                                # the refinement's settings, every key optional
 //! ray_gate_mm = 5.0                       # (democap_core::refine::RefineConfig; the

@@ -9,7 +9,8 @@
 //! - `POST /recording/start`, `POST /recording/stop`: record the pose stream on the box.
 //! - `GET /subject`: the subject calibration so far, as a file (`crate::subject`) to keep
 //!   for this performer; `PUT /subject` with such a file starts from it; `POST
-//!   /subject/reset` starts from the training split's template (a new performer). These
+//!   /subject/reset` starts from the training split's template (a new performer); `POST
+//!   /subject/save` writes it to the box's file for this performer (`--subject`). These
 //!   reach the solve thread through a mutex it only `try_lock`s and an atomic flag.
 //!
 //! Anything else gets a 4xx with a JSON error.
@@ -58,13 +59,16 @@ pub struct SubjectStatus {
     pub largest_offset_mm: f64,
     /// Segment fits per solved frame set that taught the calibration, this interval.
     pub teaching_fits_per_set: f64,
-    /// Calibrations loaded (`--subject`, `PUT /subject`) and resets since start.
+    /// Calibrations loaded (`--subject`, `PUT /subject`), resets and saves since start.
     pub loads: u64,
     pub resets: u64,
+    pub saves: u64,
+    /// Where `POST /subject/save` writes (`--subject`, `[model] subject`), if anywhere.
+    pub file: Option<String>,
 }
 
 impl SubjectStatus {
-    pub fn of(s: &SubjectCalibration, teaching_fits_per_set: f64, loads: u64, resets: u64) -> Self {
+    pub fn of(s: &SubjectCalibration, teaching_fits_per_set: f64, shared: &Shared) -> Self {
         let (taught_segments, segments_with_template) = s.taught_segments();
         Self {
             taught_markers: s.taught_markers(),
@@ -75,8 +79,13 @@ impl SubjectStatus {
             segments_with_template,
             largest_offset_mm: f64::from(s.largest_offset_mm()),
             teaching_fits_per_set,
-            loads,
-            resets,
+            loads: shared.subject_loads.load(Ordering::Relaxed),
+            resets: shared.subject_resets.load(Ordering::Relaxed),
+            saves: shared.subject_saves.load(Ordering::Relaxed),
+            file: shared
+                .subject_file
+                .as_ref()
+                .map(|p| p.display().to_string()),
         }
     }
 }
@@ -148,9 +157,12 @@ pub struct Shared {
     pub subject_load: Mutex<Option<SubjectCalibration>>,
     pub subject_load_ready: AtomicBool,
     pub subject_reset_requested: AtomicBool,
-    /// Loads and resets the solve thread applied.
+    /// Loads and resets the solve thread applied, and saves to `subject_file`.
     pub subject_loads: AtomicU64,
     pub subject_resets: AtomicU64,
+    pub subject_saves: AtomicU64,
+    /// The performer's calibration file (`--subject`), where `POST /subject/save` writes.
+    pub subject_file: Option<std::path::PathBuf>,
 }
 
 fn json_response(code: u16, body: String) -> tiny_http::Response<std::io::Cursor<Vec<u8>>> {
@@ -244,6 +256,10 @@ fn handle(
                             return error(503, "a subject calibration is being loaded; retry");
                         }
                     }
+                    // The later of a reset and a load wins.
+                    shared
+                        .subject_reset_requested
+                        .store(false, Ordering::Release);
                     shared.subject_load_ready.store(true, Ordering::Release);
                     json_response(
                         202,
@@ -254,10 +270,42 @@ fn handle(
                 Err((code, message)) => error(code, &message),
             }
         }
+        (Method::Post, "/subject/save") => {
+            let Some(path) = shared.subject_file.as_ref() else {
+                return error(
+                    409,
+                    "no subject calibration file to save to: start the box with --subject FILE \
+                     ([model] subject); GET /subject gives the calibration to keep elsewhere",
+                );
+            };
+            let subject = match shared.subject.lock() {
+                Ok(s) => match *s {
+                    Some(s) => s,
+                    None => return error(409, NO_SUBJECT),
+                },
+                Err(_) => return error(503, "the subject calibration is being updated; retry"),
+            };
+            match crate::subject::save(path, &subject) {
+                Ok(()) => {
+                    shared.subject_saves.fetch_add(1, Ordering::Relaxed);
+                    json_response(
+                        200,
+                        serde_json::json!({
+                            "subject": "saved",
+                            "file": path.display().to_string(),
+                            "taught_markers": subject.taught_markers(),
+                        })
+                        .to_string(),
+                    )
+                }
+                Err(e) => error(500, &e),
+            }
+        }
         (Method::Post, "/subject/reset") => {
             if !refining() {
                 return error(409, NO_SUBJECT);
             }
+            shared.subject_load_ready.store(false, Ordering::Release);
             shared
                 .subject_reset_requested
                 .store(true, Ordering::Release);
@@ -285,7 +333,7 @@ fn handle(
         (
             _,
             "/status" | "/config" | "/recording/start" | "/recording/stop" | "/subject"
-            | "/subject/reset",
+            | "/subject/reset" | "/subject/save",
         ) => error(
             405,
             &format!("{} is not allowed on {path}", request.method()),
@@ -294,7 +342,7 @@ fn handle(
             404,
             &format!(
                 "no endpoint {path}: GET /status, GET /config, POST /recording/start|stop, \
-                 GET|PUT /subject, POST /subject/reset"
+                 GET|PUT /subject, POST /subject/reset|save"
             ),
         ),
     }

@@ -45,9 +45,10 @@ pub struct RunArgs {
     /// labelled, the rest and the joints follow them).
     #[arg(long)]
     pub no_refine: bool,
-    /// A subject calibration saved from a box (`GET /subject`, `democap::subject`): the
-    /// refinement starts from where this performer's markers sit instead of the training
-    /// split's template, and goes on learning from there.
+    /// This performer's subject calibration file (`democap::subject`): when it is there,
+    /// the refinement starts from where the performer's markers sit instead of the
+    /// training split's template, and goes on learning from there; `POST /subject/save`
+    /// writes it (a file not there yet is a performer not calibrated yet).
     #[arg(long)]
     pub subject: Option<PathBuf>,
     /// Rig description (TOML) for the simulated rig; the built-in four-camera cross if not

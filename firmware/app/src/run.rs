@@ -1012,6 +1012,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         }
     };
     let mut solver = load_model(&settings.model, args.view_threads, cfg.frame_rate_hz)?;
+    let mut subject_loaded = false;
     if args.subject.is_some() && (solver.is_none() || args.no_refine) {
         return Err(AppError::Config(
             "--subject (model.subject) needs the refinement: a model, without --no-refine".into(),
@@ -1020,15 +1021,24 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     if let Some(s) = solver.as_mut() {
         s.refiner = (!args.no_refine).then(|| Box::new(Refiner::new(settings.refine)));
         if let (Some(path), Some(r)) = (&args.subject, s.refiner.as_mut()) {
-            let subject = crate::subject::load(path)?;
-            r.set_subject(&subject).map_err(|e| {
-                AppError::Data(format!("subject calibration {}: {e}", path.display()))
-            })?;
-            eprintln!(
-                "democap: subject calibration {}: {} of its markers taught",
-                path.display(),
-                subject.taught_markers()
-            );
+            match crate::subject::load(path)? {
+                Some(subject) => {
+                    r.set_subject(&subject).map_err(|e| {
+                        AppError::Data(format!("subject calibration {}: {e}", path.display()))
+                    })?;
+                    subject_loaded = true;
+                    eprintln!(
+                        "democap: subject calibration {}: {} of its markers taught",
+                        path.display(),
+                        subject.taught_markers()
+                    );
+                }
+                None => eprintln!(
+                    "democap: subject calibration {} does not exist yet: learning this \
+                     performer from the training template (POST /subject/save writes it)",
+                    path.display()
+                ),
+            }
         }
         s.fail_every = faults.iter().find_map(|f| match f {
             Fault::ModelFail { every } => Some(*every),
@@ -1173,12 +1183,15 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
             cfg.seed
         ),
     }
-    let shared = Arc::new(Shared::default());
+    let shared = Arc::new(Shared {
+        subject_file: args.subject.clone(),
+        ..Shared::default()
+    });
     if let Some(r) = solver.as_ref().and_then(|s| s.refiner.as_ref())
         && let Ok(mut g) = shared.subject.lock()
     {
         *g = Some(r.subject());
-        if args.subject.is_some() {
+        if subject_loaded {
             shared.subject_loads.store(1, Ordering::Relaxed);
         }
     }
@@ -1907,12 +1920,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     segments_per_set: st.per_solved(st.fitted_segments),
                     subject: shared.subject.lock().ok().and_then(|g| {
                         g.as_ref().map(|s| {
-                            SubjectStatus::of(
-                                s,
-                                st.per_solved(st.subject_taught),
-                                shared.subject_loads.load(Ordering::Relaxed),
-                                shared.subject_resets.load(Ordering::Relaxed),
-                            )
+                            SubjectStatus::of(s, st.per_solved(st.subject_taught), &shared)
                         })
                     }),
                     model_failures: st.model_failures,

@@ -134,12 +134,47 @@ pub fn parse(text: &str) -> Result<SubjectCalibration, String> {
     Ok(subject)
 }
 
-/// The calibration in `path`: 66 when it cannot be read, 65 when it is not a calibration
-/// this box can use.
-pub fn load(path: &Path) -> Result<SubjectCalibration, AppError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| AppError::Input(format!("subject calibration {}: {e}", path.display())))?;
-    parse(&text).map_err(|e| AppError::Data(format!("subject calibration {}: {e}", path.display())))
+/// The calibration in `path`; `None` when there is no file there yet (a performer not
+/// calibrated yet: the box learns from the training template, and `POST /subject/save`
+/// writes the file). 66 when it exists but cannot be read, 65 when it is not a
+/// calibration this box can use.
+pub fn load(path: &Path) -> Result<Option<SubjectCalibration>, AppError> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => {
+            return Err(AppError::Input(format!(
+                "subject calibration {}: {e}",
+                path.display()
+            )));
+        }
+    };
+    parse(&text)
+        .map(Some)
+        .map_err(|e| AppError::Data(format!("subject calibration {}: {e}", path.display())))
+}
+
+/// Writes the calibration to `path` whole or not at all (a file beside it, then renamed
+/// over it), so a box that loses power mid-write keeps the last good file.
+pub fn save(path: &Path, subject: &SubjectCalibration) -> Result<(), String> {
+    let name = path
+        .file_name()
+        .ok_or_else(|| format!("{}: not a file name", path.display()))?;
+    let mut partial = name.to_os_string();
+    partial.push(".partial");
+    let partial = path.with_file_name(partial);
+    let write = || -> std::io::Result<()> {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&partial)?;
+        f.write_all(to_json(subject).as_bytes())?;
+        f.write_all(b"\n")?;
+        f.sync_all()?;
+        std::fs::rename(&partial, path)
+    };
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&partial);
+        format!("cannot write {}: {e}", path.display())
+    })
 }
 
 #[cfg(test)]
@@ -225,20 +260,30 @@ mod tests {
     }
 
     #[test]
-    fn a_missing_file_is_an_input_error_and_a_bad_one_a_data_error() {
+    fn a_missing_file_is_none_yet_an_unreadable_one_an_input_error_and_a_bad_one_a_data_error() {
         let dir = std::env::temp_dir().join(format!("democap-subject-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let missing = load(&dir.join("nobody.json")).unwrap_err();
-        assert_eq!(missing.exit_code(), 66);
-        assert!(missing.to_string().contains("nobody.json"), "{missing}");
+        assert_eq!(load(&dir.join("nobody.json")).unwrap(), None);
+        // A folder where the file should be cannot be read.
+        let unreadable = load(&dir).unwrap_err();
+        assert_eq!(unreadable.exit_code(), 66);
+        assert!(
+            unreadable.to_string().contains("democap-subject"),
+            "{unreadable}"
+        );
         let bad = dir.join("bad.json");
         std::fs::write(&bad, "{\"format\": \"x\"}").unwrap();
         let e = load(&bad).unwrap_err();
         assert_eq!(e.exit_code(), 65);
         assert!(e.to_string().contains("bad.json"), "{e}");
+        // Saved whole, over an older file, and read back.
         let good = dir.join("good.json");
-        std::fs::write(&good, to_json(&taught())).unwrap();
-        assert_eq!(load(&good).unwrap(), taught());
+        std::fs::write(&good, "older").unwrap();
+        save(&good, &taught()).unwrap();
+        assert_eq!(load(&good).unwrap(), Some(taught()));
+        assert!(!dir.join("good.json.partial").exists());
+        let e = save(&dir.join("no-such-folder").join("x.json"), &taught()).unwrap_err();
+        assert!(e.contains("no-such-folder"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

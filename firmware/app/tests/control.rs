@@ -129,6 +129,12 @@ fn status_recording_errors_and_discovery() {
             "{err}"
         );
     }
+    let (code, err) = http(http_port, "POST", "/subject/save");
+    assert_eq!(code, 409, "{err}");
+    assert!(
+        err["error"].as_str().unwrap().contains("--subject"),
+        "{err}"
+    );
     let (code, _) = http(http_port, "DELETE", "/subject");
     assert_eq!(code, 405);
     let (code, _) = http(http_port, "POST", "/recording/start");
