@@ -74,7 +74,9 @@
 //!     markers on two cameras' points teaches its template where this subject's markers
 //!     sit (each one's place in the fit, averaged over the fits), so later fits, shape
 //!     matches and placed markers use the subject's own shape rather than the training
-//!     split's mean. [`Refiner::forget_subject`] starts again (a new subject).
+//!     split's mean. [`Refiner::forget_subject`] starts again (a new subject);
+//!     [`Refiner::subject`] and [`Refiner::set_subject`] keep it from one session to the
+//!     next ([`SubjectCalibration`], checked before use: a performer's saved calibration).
 //!
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
