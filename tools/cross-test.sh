@@ -73,6 +73,10 @@ if [ $quick = 1 ]; then
     skip+=(--skip every_frame_finds_its_pulse --skip noise_on_statistics_stay_within_bounds
            --skip point_level_matches_image_level --skip single_camera_error_at_1_5m
            --skip status_recording_errors_and_discovery)
+    # The subject calibration's loop tests run the fp32 model in the loop (about 10 s a
+    # call under emulation: 251 s for the two in session 47) and run natively in
+    # tools/test.sh; the core's calibration tests and the file format's run here.
+    skip+=(--skip the_box_learns_the_subject --skip a_subject_file_given_at_start)
     # The core's allocation proof: 1,000 frame sets took 1,129 s under emulation; 30 after
     # the warm-up show an allocation on the aarch64 build as well.
     export DEMOCAP_ZERO_ALLOC_SETS=30

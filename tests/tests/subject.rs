@@ -121,7 +121,7 @@ fn the_box_learns_the_subject_and_saves_loads_and_resets_it_over_http() {
         democap::run::run_with_report(&RunArgs {
             http: format!("127.0.0.1:{port}"),
             subject: Some(f),
-            ..model_args(300)
+            ..model_args(450)
         })
     });
     wait_for(port);

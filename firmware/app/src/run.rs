@@ -716,13 +716,21 @@ pub const WARM_UP_FRAMES: u64 = 100;
 const HANDOFF_CAPACITY: usize = 3;
 
 /// A reset or a calibration the control endpoint asked for, applied to the refinement
-/// before the next frame set (the log line is said outside the counted hot loop).
+/// before the next frame set, and what `GET /subject` reads updated at once (before the
+/// count the status shows, so a client that sees the count reads the new calibration);
+/// the log line is said outside the counted hot loop.
 fn follow_subject_requests(solver: &mut Solver, shared: &Shared) {
     let Some(r) = solver.refiner.as_mut() else {
         return;
     };
+    let publish = |r: &Refiner| {
+        if let Ok(mut g) = shared.subject.lock() {
+            *g = Some(r.subject());
+        }
+    };
     if shared.subject_reset_requested.swap(false, Ordering::AcqRel) {
         r.forget_subject();
+        publish(r);
         shared.subject_resets.fetch_add(1, Ordering::Relaxed);
         with_role(Role::Other, || {
             eprintln!("democap: subject calibration reset: the training template again");
@@ -736,6 +744,7 @@ fn follow_subject_requests(solver: &mut Solver, shared: &Shared) {
         if let Some(s) = loaded {
             let result = r.set_subject(&s);
             if result.is_ok() {
+                publish(r);
                 shared.subject_loads.fetch_add(1, Ordering::Relaxed);
             }
             with_role(Role::Other, || match result {
