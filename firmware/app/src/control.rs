@@ -206,6 +206,20 @@ pub fn start_http(addr: SocketAddr, shared: Arc<Shared>) -> Result<SocketAddr, S
 const NO_SUBJECT: &str =
     "no subject calibration: the refinement is not running (--no-refine, or --model off)";
 
+/// The subject calibration as the solve thread last left it, or the answer why there is
+/// none (409 without refinement, 503 while it is being updated).
+fn current_subject(
+    shared: &Shared,
+) -> Result<SubjectCalibration, tiny_http::Response<std::io::Cursor<Vec<u8>>>> {
+    match shared.subject.lock() {
+        Ok(s) => s.ok_or_else(|| error(409, NO_SUBJECT)),
+        Err(_) => Err(error(
+            503,
+            "the subject calibration is being updated; retry",
+        )),
+    }
+}
+
 /// A `PUT /subject` body, checked: the calibration, or the status and error to answer.
 fn read_subject(request: &mut tiny_http::Request) -> Result<SubjectCalibration, (u16, String)> {
     use std::io::Read;
@@ -236,12 +250,9 @@ fn handle(
     let path = path.as_str();
     let refining = || shared.subject.lock().map(|s| s.is_some()).unwrap_or(false);
     match (request.method().clone(), path) {
-        (Method::Get, "/subject") => match shared.subject.lock() {
-            Ok(s) => match s.as_ref() {
-                Some(s) => json_response(200, crate::subject::to_json(s)),
-                None => error(409, NO_SUBJECT),
-            },
-            Err(_) => error(503, "the subject calibration is being updated; retry"),
+        (Method::Get, "/subject") => match current_subject(shared) {
+            Ok(s) => json_response(200, crate::subject::to_json(&s)),
+            Err(e) => e,
         },
         (Method::Put, "/subject") => {
             if !refining() {
@@ -278,12 +289,9 @@ fn handle(
                      ([model] subject); GET /subject gives the calibration to keep elsewhere",
                 );
             };
-            let subject = match shared.subject.lock() {
-                Ok(s) => match *s {
-                    Some(s) => s,
-                    None => return error(409, NO_SUBJECT),
-                },
-                Err(_) => return error(503, "the subject calibration is being updated; retry"),
+            let subject = match current_subject(shared) {
+                Ok(s) => s,
+                Err(e) => return e,
             };
             match crate::subject::save(path, &subject) {
                 Ok(()) => {

@@ -496,7 +496,7 @@ impl SubjectCalibration {
     pub fn has_template(i: usize) -> bool {
         MARKER_SEGMENT
             .get(i)
-            .is_some_and(|&s| segment_members(s as usize).nth(2).is_some())
+            .is_some_and(|&s| segment_has_template(s as usize))
     }
 
     /// Markers whose place fits have taught.
@@ -510,12 +510,11 @@ impl SubjectCalibration {
         let mut taught = 0;
         let mut with_template = 0;
         for segment in 0..JOINT_COUNT {
-            let mut members = segment_members(segment);
-            if members.clone().nth(2).is_none() {
+            if !segment_has_template(segment) {
                 continue;
             }
             with_template += 1;
-            if members.any(|i| self.fits[i] > 0) {
+            if segment_members(segment).any(|i| self.fits[i] > 0) {
                 taught += 1;
             }
         }
@@ -538,7 +537,7 @@ impl SubjectCalibration {
     pub fn aligned(&self) -> Self {
         let mut out = *self;
         for segment in 0..JOINT_COUNT {
-            if segment_members(segment).nth(2).is_none() {
+            if !segment_has_template(segment) {
                 continue;
             }
             let mut moved = out.template_mm;
@@ -575,6 +574,11 @@ impl SubjectCalibration {
         }
         Ok(())
     }
+}
+
+/// Whether `segment` has a template: three markers or more ([`MARKER_TEMPLATE_MM`]).
+fn segment_has_template(segment: usize) -> bool {
+    segment_members(segment).nth(2).is_some()
 }
 
 /// `segment`'s places in `template_mm` put onto the training split's template by a
