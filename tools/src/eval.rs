@@ -20,7 +20,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use democap_core::body::{JOINT_COUNT, JOINT_NAMES, MARKER_COUNT};
+use democap_core::body::{JOINT_COUNT, JOINT_NAMES, MARKER_COUNT, joint};
 use democap_sim::placement::skeleton_joint_orientations;
 use glam::{Quat, Vec3};
 use serde::Serialize;
@@ -171,6 +171,8 @@ pub struct DatasetTruth {
     /// (samples of one clip are its consecutive frames at the split's rate).
     pub clip: Vec<i32>,
     pub sample_index: Vec<usize>,
+    /// Per sample, per marker: bit c set when camera c observed it (`marker_seen_by.npy`).
+    pub marker_seen_by: Vec<[u8; MARKER_COUNT]>,
 }
 
 fn read_npy<T: npy::Element>(dir: &Path, name: &str) -> Result<(Vec<usize>, Vec<T>), String> {
@@ -254,6 +256,17 @@ impl DatasetTruth {
                 pts.len() / 3
             ));
         }
+        let (seen_shape, seen) = read_npy::<u8>(dir, "marker_seen_by.npy")?;
+        if seen_shape != [n, MARKER_COUNT] {
+            return Err(format!(
+                "{}: marker_seen_by.npy has shape {seen_shape:?}, expected [{n}, {MARKER_COUNT}]",
+                dir.display()
+            ));
+        }
+        let marker_seen_by = seen
+            .chunks_exact(MARKER_COUNT)
+            .map(|c| std::array::from_fn(|k| c[k]))
+            .collect();
         let cloud_camera_masks = offsets
             .windows(2)
             .map(|w| masks[w[0] as usize..w[1] as usize].to_vec())
@@ -277,6 +290,7 @@ impl DatasetTruth {
             cloud_camera_masks,
             clip: clip_of,
             sample_index: (0..n).collect(),
+            marker_seen_by,
         })
     }
 
@@ -306,6 +320,7 @@ impl DatasetTruth {
             cloud_camera_masks: pick(self.cloud_camera_masks, stride),
             clip: pick(self.clip, stride),
             sample_index: pick(self.sample_index, stride),
+            marker_seen_by: pick(self.marker_seen_by, stride),
         })
     }
 
@@ -403,6 +418,30 @@ pub struct ActionRow {
     pub pck50_joints: Option<f64>,
 }
 
+/// The regions of [`Report::per_region`]: the true hips' horizontal distance from the volume
+/// centre (the world origin), band edges in mm. The rig's cameras stand about 2 m out.
+pub const REGION_EDGES_MM: [f32; 4] = [500.0, 750.0, 1000.0, 1250.0];
+
+/// One row of the per-region table: the samples whose true hips are `from_mm` to `to_mm`
+/// (horizontally) from the volume centre.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RegionRow {
+    pub from_mm: f32,
+    /// `None`: no upper edge.
+    pub to_mm: Option<f32>,
+    pub samples: usize,
+    /// Of the split's samples.
+    pub share: f64,
+    /// Mean markers per sample that some camera saw, and that two or more saw.
+    pub markers_seen: f64,
+    pub markers_seen_by_two: f64,
+    pub mpjpe_mm: Option<f64>,
+    pub mpmpe_mm: Option<f64>,
+    pub pck50_joints: Option<f64>,
+    /// This region's part of the split's summed joint error.
+    pub joint_error_share: Option<f64>,
+}
+
 /// The whole evaluation of one prediction set on one split.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Report {
@@ -414,6 +453,25 @@ pub struct Report {
     pub angles: Option<AngleMetrics>,
     pub per_joint: Vec<JointRow>,
     pub per_action: Vec<ActionRow>,
+    /// By the hips' distance from the volume centre ([`REGION_EDGES_MM`]); regions with no
+    /// sample are left out.
+    pub per_region: Vec<RegionRow>,
+}
+
+/// The [`REGION_EDGES_MM`] band of a true hips position.
+fn region_of(hips: Vec3) -> usize {
+    let r = Vec3::new(hips.x, 0.0, hips.z).length();
+    REGION_EDGES_MM.iter().take_while(|e| r >= **e).count()
+}
+
+/// Per region: sample count, markers seen (summed), per-frame joint and marker errors.
+#[derive(Clone, Default)]
+struct RegionFrames {
+    samples: usize,
+    seen: usize,
+    seen_by_two: usize,
+    joints: Vec<Vec<Option<f32>>>,
+    markers: Vec<Vec<Option<f32>>>,
 }
 
 /// Per action: sample count, per-frame joint errors, per-frame marker errors.
@@ -452,7 +510,15 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
     let mut per_joint_err = vec![Vec::new(); JOINT_COUNT];
     let mut per_joint_angle = vec![Vec::new(); JOINT_COUNT];
     let mut by_action: BTreeMap<String, ActionFrames> = BTreeMap::new();
+    // Per region: samples, markers seen (any, two or more), joint and marker frames.
+    let mut by_region: Vec<RegionFrames> = vec![Default::default(); REGION_EDGES_MM.len() + 1];
     for i in 0..n {
+        let region = &mut by_region[region_of(truth.joints[i][joint::HIPS])];
+        region.samples += 1;
+        if let Some(seen) = truth.marker_seen_by.get(i) {
+            region.seen += seen.iter().filter(|s| **s != 0).count();
+            region.seen_by_two += seen.iter().filter(|s| s.count_ones() >= 2).count();
+        }
         let entry = by_action.entry(truth.action[i].clone()).or_default();
         entry.0 += 1;
         if let Some(pj) = &pred.joints {
@@ -466,6 +532,7 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
                 }
             }
             entry.1.push(f.clone());
+            region.joints.push(f.clone());
             joint_frames.push(f);
             if pj[i].iter().all(|p| p.is_finite()) {
                 let q = skeleton_joint_orientations(&pj[i]);
@@ -484,6 +551,7 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
                 .filter_map(|k| err(truth.markers[i][k], pm[i][k]))
                 .collect();
             entry.2.push(f.clone());
+            region.markers.push(f.clone());
             marker_frames.push(f);
         }
     }
@@ -528,6 +596,37 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
             }
         })
         .collect();
+    let summed = |frames: &[Vec<Option<f32>>]| -> f64 {
+        frames
+            .iter()
+            .flatten()
+            .flatten()
+            .map(|e| f64::from(*e))
+            .sum()
+    };
+    let total_joint_error = summed(&joint_frames);
+    let per_region = by_region
+        .into_iter()
+        .enumerate()
+        .filter(|(_, r)| r.samples > 0)
+        .map(|(k, r)| {
+            let j = (!r.joints.is_empty()).then(|| position_metrics(&r.joints));
+            let m = (!r.markers.is_empty()).then(|| position_metrics(&r.markers));
+            RegionRow {
+                from_mm: if k == 0 { 0.0 } else { REGION_EDGES_MM[k - 1] },
+                to_mm: REGION_EDGES_MM.get(k).copied(),
+                samples: r.samples,
+                share: r.samples as f64 / n.max(1) as f64,
+                markers_seen: r.seen as f64 / r.samples as f64,
+                markers_seen_by_two: r.seen_by_two as f64 / r.samples as f64,
+                mpjpe_mm: j.as_ref().map(|j| j.mean_mm),
+                mpmpe_mm: m.map(|m| m.mean_mm),
+                pck50_joints: j.map(|j| j.pck50),
+                joint_error_share: (!r.joints.is_empty() && total_joint_error > 0.0)
+                    .then(|| summed(&r.joints) / total_joint_error),
+            }
+        })
+        .collect();
     Ok(Report {
         name: name.to_string(),
         split: truth.split.clone(),
@@ -537,6 +636,7 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
         angles,
         per_joint,
         per_action,
+        per_region,
     })
 }
 
@@ -605,6 +705,26 @@ pub fn report_markdown(r: &Report) -> String {
             opt(a.mpmpe_mm, 1),
             opt(a.pck50_joints.map(|p| 100.0 * p), 1)
         );
+    }
+    if !r.per_region.is_empty() {
+        s += "\n| hips from the volume centre (mm) | samples | share (%) | markers seen (any camera / two or more) | MPJPE (mm) | MPMPE (mm) | PCK3D@50 joints (%) | share of the joint error (%) |\n|---|---:|---:|---:|---:|---:|---:|---:|\n";
+        for g in &r.per_region {
+            let band = match g.to_mm {
+                Some(to) => format!("{:.0}-{to:.0}", g.from_mm),
+                None => format!("{:.0} or more", g.from_mm),
+            };
+            s += &format!(
+                "| {band} | {} | {} | {:.1} / {:.1} | {} | {} | {} | {} |\n",
+                g.samples,
+                opt(Some(100.0 * g.share), 1),
+                g.markers_seen,
+                g.markers_seen_by_two,
+                opt(g.mpjpe_mm, 1),
+                opt(g.mpmpe_mm, 1),
+                opt(g.pck50_joints.map(|p| 100.0 * p), 1),
+                opt(g.joint_error_share.map(|p| 100.0 * p), 1)
+            );
+        }
     }
     s
 }
@@ -679,6 +799,7 @@ mod tests {
             cloud_camera_masks: vec![Vec::new(); 2],
             clip: vec![0, 0],
             sample_index: vec![0, 1],
+            marker_seen_by: vec![[0; MARKER_COUNT]; 2],
         }
     }
 
@@ -736,6 +857,70 @@ mod tests {
     }
 
     #[test]
+    fn the_region_table_splits_the_error_by_the_hips_distance_from_the_volume_centre() {
+        let mut pose = democap_sim::body::BodyPose::default();
+        democap_sim::motion::MotionSource::sample(
+            &democap_sim::ProceduralWalk::new(1),
+            0,
+            &mut pose,
+        );
+        let mut joints = [Vec3::ZERO; JOINT_COUNT];
+        joints.copy_from_slice(pose.joints());
+        let mut ms = [democap_sim::body::MarkerState::default(); MARKER_COUNT];
+        democap_sim::body::markers(&pose, &mut ms);
+        let markers = ms.map(|m| m.position_mm);
+        // The body with its hips over the centre, and moved 1,100 mm out (x and z).
+        let centred = |p: Vec3| p - Vec3::new(joints[0].x, 0.0, joints[0].z);
+        let out = Vec3::new(660.0, 0.0, -880.0);
+        let mut truth = truth_of(joints.map(centred), markers.map(centred));
+        truth.joints[1] = truth.joints[0].map(|j| j + out);
+        truth.markers[1] = truth.markers[0].map(|m| m + out);
+        // Sample 0: every marker seen by two cameras; sample 1: 20 by one, 5 by two.
+        truth.marker_seen_by[0] = [0b0011; MARKER_COUNT];
+        truth.marker_seen_by[1] = std::array::from_fn(|k| match k {
+            0..20 => 0b0100,
+            20..25 => 0b1001,
+            _ => 0,
+        });
+        // Errors of 10 mm at the centre and 100 mm out there.
+        let (near, far) = (Vec3::new(10.0, 0.0, 0.0), Vec3::new(0.0, 60.0, 80.0));
+        let pred = Predictions {
+            markers: Some(vec![
+                truth.markers[0].map(|m| m + near),
+                truth.markers[1].map(|m| m + far),
+            ]),
+            joints: Some(vec![
+                truth.joints[0].map(|j| j + near),
+                truth.joints[1].map(|j| j + far),
+            ]),
+        };
+        let r = evaluate("regions", &truth, &pred).unwrap();
+        assert_eq!(r.per_region.len(), 2, "{:?}", r.per_region);
+        let (a, b) = (&r.per_region[0], &r.per_region[1]);
+        assert_eq!((a.from_mm, a.to_mm, a.samples), (0.0, Some(500.0), 1));
+        assert_eq!((b.from_mm, b.to_mm, b.samples), (1000.0, Some(1250.0), 1));
+        assert!((a.mpjpe_mm.unwrap() - 10.0).abs() < 1e-3);
+        assert!((b.mpjpe_mm.unwrap() - 100.0).abs() < 1e-3);
+        assert!((b.mpmpe_mm.unwrap() - 100.0).abs() < 1e-3);
+        assert_eq!((a.pck50_joints, b.pck50_joints), (Some(1.0), Some(0.0)));
+        assert!((a.joint_error_share.unwrap() - 10.0 / 110.0).abs() < 1e-6);
+        assert!((b.joint_error_share.unwrap() - 100.0 / 110.0).abs() < 1e-6);
+        assert_eq!((a.markers_seen, a.markers_seen_by_two), (53.0, 53.0));
+        assert_eq!((b.markers_seen, b.markers_seen_by_two), (25.0, 5.0));
+        assert!((a.share - 0.5).abs() < 1e-12);
+        let md = report_markdown(&r);
+        assert!(
+            md.contains("| 1000-1250 | 1 | 50.0 | 25.0 / 5.0 | 100.0 | 100.0 | 0.0 | 90.9 |"),
+            "{md}"
+        );
+        // Far out: the last band has no upper edge.
+        truth.joints[1] = truth.joints[0].map(|j| j + 2.0 * out);
+        let r = evaluate("regions", &truth, &pred).unwrap();
+        assert_eq!(r.per_region[1].to_mm, None);
+        assert!(report_markdown(&r).contains("| 1250 or more |"));
+    }
+
+    #[test]
     fn every_nth_sample_keeps_the_rows_together() {
         let mut truth = truth_of([Vec3::ZERO; JOINT_COUNT], [Vec3::ZERO; MARKER_COUNT]);
         // Five samples, each tagged by its index in its first joint and its action.
@@ -751,6 +936,7 @@ mod tests {
         truth.orientations = vec![base.orientations[0]; 5];
         truth.action = (0..5).map(|i| format!("a{i}")).collect();
         truth.clouds = vec![Vec::new(); 5];
+        truth.marker_seen_by = (0..5).map(|i| [i as u8; MARKER_COUNT]).collect();
         let sub = truth.clone().every(2).unwrap();
         assert_eq!(sub.len(), 3);
         assert_eq!(sub.split, "unit/2");
@@ -759,6 +945,10 @@ mod tests {
             vec![0.0, 2.0, 4.0]
         );
         assert_eq!(sub.action, vec!["a0", "a2", "a4"]);
+        assert_eq!(
+            sub.marker_seen_by.iter().map(|s| s[0]).collect::<Vec<_>>(),
+            vec![0, 2, 4]
+        );
         assert_eq!(sub.orientations.len(), 3);
         assert_eq!(truth.clone().every(1).unwrap().len(), 5);
         assert!(truth.every(0).unwrap_err().contains("at least 1"));

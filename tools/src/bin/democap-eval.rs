@@ -299,6 +299,7 @@ fn report_from_json(v: &serde_json::Value) -> Result<Report, String> {
         angles,
         per_joint: Vec::new(),
         per_action: Vec::new(),
+        per_region: Vec::new(),
     })
 }
 
