@@ -210,6 +210,20 @@ fn main() {
             refiner.refine(pts, &centres, &mut m, &mut j, true)
         },
     ));
+    // The same without the limb filter (`limb_filter_process_mm` 0), for its cost.
+    let mut unfiltered = Box::new(Refiner::new(RefineConfig {
+        limb_filter_process_mm: 0.0,
+        ..RefineConfig::default()
+    }));
+    timings.push(time(
+        "refine: the same, following, without the limb filter",
+        2000,
+        || {
+            let mut m = stand_in;
+            let mut j = [centroid; JOINT_COUNT];
+            unfiltered.refine(pts, &centres, &mut m, &mut j, true)
+        },
+    ));
     let ncfg = NormalizationConfig::default();
     let mut normalized: Vec<Vec3> = Vec::with_capacity(256);
     timings.push(time("normalize (T_N + apply)", 2000, || {

@@ -78,6 +78,13 @@
 //!     [`Refiner::subject`] and [`Refiner::set_subject`] keep it from one session to the
 //!     next ([`SubjectCalibration`], checked before use: a performer's saved calibration).
 //!
+//! 12. **Filter the limbs** (`limb_filter_process_mm`): each elbow, wrist, knee, ankle and
+//!     toe joint's place relative to the shoulder or hip joint its limb hangs from
+//!     ([`LIMB_JOINTS`]) is filtered over the frame sets that follow one another (a
+//!     constant-velocity Kalman filter), a place a segment fit gave weighed more than one
+//!     the model and the field gave: an unmeasured limb no longer jumps with the model's
+//!     guess from one frame set to the next. The markers are not filtered.
+//!
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
 //! and allocates nothing.
@@ -237,6 +244,16 @@ pub struct RefineConfig {
     /// model's, moved by the field), weighed as an error of this (0: the fits' places
     /// alone), mm.
     pub joint_model_sigma_mm: f32,
+    /// **Limb filter** (step 12): the random change, from one frame set to the next, of a
+    /// limb joint's motion relative to its shoulder or hip joint (a constant-velocity
+    /// Kalman filter's process noise per frame set, chosen at the rig's 30 Hz; 0: off), mm.
+    pub limb_filter_process_mm: f32,
+    /// How far off a limb joint a segment fit placed is taken to be (with its spread on
+    /// the segment, [`SegmentJoint::spread_mm`]), standard deviation, mm.
+    pub limb_filter_fitted_sigma_mm: f32,
+    /// How far off a limb joint no fit placed (the model's, moved by the field) is taken
+    /// to be, standard deviation, mm.
+    pub limb_filter_unfitted_sigma_mm: f32,
 }
 
 impl Default for RefineConfig {
@@ -286,6 +303,9 @@ impl Default for RefineConfig {
             subject_prior_fits: 1.0,
             subject_max_fits: 50,
             joint_model_sigma_mm: 40.0,
+            limb_filter_process_mm: 15.0,
+            limb_filter_fitted_sigma_mm: 5.0,
+            limb_filter_unfitted_sigma_mm: 30.0,
         }
     }
 }
@@ -328,6 +348,14 @@ impl RefineConfig {
             ("segment_hinge_sigma_mm", self.segment_hinge_sigma_mm),
             ("segment_fit_ray_sigma_mm", self.segment_fit_ray_sigma_mm),
             ("subject_prior_fits", self.subject_prior_fits),
+            (
+                "limb_filter_fitted_sigma_mm",
+                self.limb_filter_fitted_sigma_mm,
+            ),
+            (
+                "limb_filter_unfitted_sigma_mm",
+                self.limb_filter_unfitted_sigma_mm,
+            ),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -355,6 +383,7 @@ impl RefineConfig {
                 self.single_camera_sigma_max_mm,
             ),
             ("joint_model_sigma_mm", self.joint_model_sigma_mm),
+            ("limb_filter_process_mm", self.limb_filter_process_mm),
         ];
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -463,6 +492,40 @@ pub struct Refiner {
     /// many fits taught it.
     subject_mm: [Vec3; MARKER_COUNT],
     subject_fits: [u16; MARKER_COUNT],
+    /// Per [`LIMB_JOINTS`] entry: its filter (step 12).
+    limbs: [LimbTrack; LIMB_JOINTS.len()],
+}
+
+/// The joints the limb filter (step 12) smooths, each with the joint its limb hangs from
+/// (the filter follows the limb's place relative to it): elbows, wrists, knees, ankles and
+/// toes, from the shoulders and the hip joints.
+pub const LIMB_JOINTS: [(usize, usize); 10] = [
+    (joint::RIGHT_FORE_ARM, joint::RIGHT_ARM),
+    (joint::RIGHT_HAND, joint::RIGHT_ARM),
+    (joint::LEFT_FORE_ARM, joint::LEFT_ARM),
+    (joint::LEFT_HAND, joint::LEFT_ARM),
+    (joint::RIGHT_LEG, joint::RIGHT_UP_LEG),
+    (joint::RIGHT_FOOT, joint::RIGHT_UP_LEG),
+    (joint::RIGHT_TOE_BASE, joint::RIGHT_UP_LEG),
+    (joint::LEFT_LEG, joint::LEFT_UP_LEG),
+    (joint::LEFT_FOOT, joint::LEFT_UP_LEG),
+    (joint::LEFT_TOE_BASE, joint::LEFT_UP_LEG),
+];
+
+/// A new limb filter's velocity is unknown: this variance, (mm per frame set)^2.
+const LIMB_VELOCITY_PRIOR_MM2: f32 = 1.0e4;
+
+/// One limb joint's constant-velocity Kalman filter (the same on every axis).
+#[derive(Clone, Copy, Debug, Default)]
+struct LimbTrack {
+    /// Its place relative to its anchor joint and its velocity per frame set, mm.
+    offset_mm: Vec3,
+    velocity_mm: Vec3,
+    /// The covariances of place, place and velocity, and velocity, mm^2.
+    p_xx: f32,
+    p_xv: f32,
+    p_vv: f32,
+    live: bool,
 }
 
 /// A loaded subject calibration may move a marker at most this far from its place in the
@@ -774,6 +837,7 @@ impl Refiner {
             singles_released: false,
             subject_mm: MARKER_TEMPLATE_MM.map(Vec3::from),
             subject_fits: [0; MARKER_COUNT],
+            limbs: [LimbTrack::default(); LIMB_JOINTS.len()],
         }
     }
 
@@ -865,6 +929,7 @@ impl Refiner {
         self.last_measured = [false; MARKER_COUNT];
         self.before_measured = [false; MARKER_COUNT];
         self.last_fit = [None; JOINT_COUNT];
+        self.limbs = [LimbTrack::default(); LIMB_JOINTS.len()];
     }
 
     /// The cameras that measured marker `i` in the last call: the two whose rays met at it,
@@ -1140,6 +1205,11 @@ impl Refiner {
                 self.track_rays(cloud, camera_centres_world_mm, markers, &mut stats);
         }
         stats.subject_taught = self.calibrate_subject(&fitted);
+        if labelled > 0 {
+            self.filter_limbs(joints, &fitted);
+        } else {
+            self.limbs = [LimbTrack::default(); LIMB_JOINTS.len()];
+        }
         self.last_fit = fitted;
         self.before = self.last;
         self.before_measured = self.last_measured;
@@ -1148,6 +1218,71 @@ impl Refiner {
             self.last_measured[i] = self.label[i].is_some() || self.ray_mask[i] != 0;
         }
         stats
+    }
+
+    /// Step 12: each limb joint's place relative to the joint its limb hangs from
+    /// ([`LIMB_JOINTS`]) is filtered over the frame sets (constant velocity, process noise
+    /// `limb_filter_process_mm`), each frame set's place weighed by how far off it may be:
+    /// a joint a segment fit placed by `limb_filter_fitted_sigma_mm` with its spread on the
+    /// segment, any other (the model's, moved by the field) by
+    /// `limb_filter_unfitted_sigma_mm`. The first frame set of a track takes its places.
+    fn filter_limbs(
+        &mut self,
+        joints: &mut [Vec3; JOINT_COUNT],
+        fitted: &[Option<Similarity>; JOINT_COUNT],
+    ) {
+        let cfg = self.config;
+        if cfg.limb_filter_process_mm <= 0.0 {
+            return;
+        }
+        let q2 = cfg.limb_filter_process_mm * cfg.limb_filter_process_mm;
+        for (track, &(j, anchor)) in self.limbs.iter_mut().zip(LIMB_JOINTS.iter()) {
+            let (at, from) = (joints[j], joints[anchor]);
+            if !(at.is_finite() && from.is_finite()) {
+                track.live = false;
+                continue;
+            }
+            let z = at - from;
+            let mut sigma = cfg.limb_filter_unfitted_sigma_mm;
+            for sj in SEGMENT_JOINTS {
+                if sj.joint as usize == j
+                    && sj.spread_mm <= cfg.segment_joint_spread_mm
+                    && fitted.get(sj.segment as usize).is_some_and(|f| f.is_some())
+                {
+                    let s = sqrt(
+                        cfg.limb_filter_fitted_sigma_mm * cfg.limb_filter_fitted_sigma_mm
+                            + sj.spread_mm * sj.spread_mm,
+                    );
+                    sigma = sigma.min(s);
+                }
+            }
+            let r = sigma * sigma;
+            if !track.live {
+                *track = LimbTrack {
+                    offset_mm: z,
+                    velocity_mm: Vec3::ZERO,
+                    p_xx: r,
+                    p_xv: 0.0,
+                    p_vv: LIMB_VELOCITY_PRIOR_MM2,
+                    live: true,
+                };
+                continue;
+            }
+            // Predict one frame set on, then weigh in this one's place.
+            let x = track.offset_mm + track.velocity_mm;
+            let p_xx = track.p_xx + 2.0 * track.p_xv + track.p_vv + q2 / 4.0;
+            let p_xv = track.p_xv + track.p_vv + q2 / 2.0;
+            let p_vv = track.p_vv + q2;
+            let k_x = p_xx / (p_xx + r);
+            let k_v = p_xv / (p_xx + r);
+            let innovation = z - x;
+            track.offset_mm = x + innovation * k_x;
+            track.velocity_mm += innovation * k_v;
+            track.p_vv = p_vv - k_v * p_xv;
+            track.p_xv = p_xv * (1.0 - k_x);
+            track.p_xx = p_xx * (1.0 - k_x);
+            joints[j] = from + track.offset_mm;
+        }
     }
 
     /// Labelled markers at their triangulated points, the others carried by the field.
@@ -2423,6 +2558,71 @@ mod tests {
     }
 
     #[test]
+    fn a_limb_the_model_guesses_is_filtered_and_a_fitted_one_follows_its_fits() {
+        // Forty frame sets of a body walking 10 mm a set along x, its left forearm turning
+        // 0.02 rad a set and seen by two cameras (fitted); the model's right ankle jumps
+        // 40 mm about its true place from set to set (no camera sees that leg).
+        let run = |config: RefineConfig| {
+            let mut r = Refiner::new(config);
+            let mut errors = ([0.0f32; 40], [0.0f32; 40]);
+            for t in 0..40 {
+                let pose = Similarity {
+                    rotation: glam::Quat::from_axis_angle(Vec3::Y, 0.4 + 0.02 * t as f32),
+                    scale: 1.0,
+                    translation: Vec3::new(200.0 + 10.0 * t as f32, 900.0, 100.0),
+                };
+                let truth: [Vec3; MARKER_COUNT] =
+                    core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+                let mut markers = truth;
+                let mut cloud: HVec<CloudPoint, 16> = HVec::new();
+                for (n, i) in segment_members(joint::LEFT_FORE_ARM).take(4).enumerate() {
+                    let _ = cloud.push(seen(0, truth[i], 10.0 - n as f32));
+                    let _ = cloud.push(seen(1, truth[i], n as f32 - 5.0));
+                }
+                let hand = SEGMENT_JOINTS
+                    .iter()
+                    .find(|sj| {
+                        sj.segment as usize == joint::LEFT_FORE_ARM
+                            && sj.joint as usize == joint::LEFT_HAND
+                    })
+                    .map(|sj| pose.apply(Vec3::from(sj.template_mm)))
+                    .unwrap();
+                let walk = Vec3::new(10.0 * t as f32, 0.0, 0.0);
+                let mut joints = [Vec3::new(0.0, 900.0, 0.0) + walk; JOINT_COUNT];
+                joints[joint::LEFT_ARM] = pose.translation + Vec3::new(0.0, 450.0, 0.0);
+                joints[joint::LEFT_HAND] = hand + Vec3::new(0.0, 0.0, 30.0);
+                let hip = Vec3::new(-1500.0, 900.0, 0.0) + walk;
+                let ankle = hip + Vec3::new(0.0, -800.0, 0.0);
+                let jump = if t % 2 == 0 { 40.0 } else { -40.0 };
+                joints[joint::RIGHT_UP_LEG] = hip;
+                joints[joint::RIGHT_FOOT] = ankle + Vec3::new(jump, 0.0, 0.0);
+                r.refine(&cloud, &centres(), &mut markers, &mut joints, t > 0);
+                errors.0[t] = joints[joint::RIGHT_FOOT].distance(ankle);
+                errors.1[t] = joints[joint::LEFT_HAND].distance(hand);
+            }
+            errors
+        };
+        let (ankle, hand) = run(RefineConfig::default());
+        // The first set takes the model's place; the filter then averages the jumps away.
+        assert!((ankle[0] - 40.0).abs() < 1e-3, "{}", ankle[0]);
+        let late = ankle[20..].iter().sum::<f32>() / 20.0;
+        assert!(
+            late < 20.0,
+            "the guessed ankle is {late} mm off (the model's: 40)"
+        );
+        // The fitted hand follows its fits as the forearm turns: it does not lag behind.
+        let worst = hand.iter().fold(0.0f32, |a, b| a.max(*b));
+        assert!(worst < 3.0, "the fitted hand is up to {worst} mm off");
+        // Off: the model's ankle as it came.
+        let (ankle, hand_off) = run(RefineConfig {
+            limb_filter_process_mm: 0.0,
+            ..RefineConfig::default()
+        });
+        assert!(ankle.iter().all(|e| (e - 40.0).abs() < 1e-3), "{ankle:?}");
+        assert!(hand_off.iter().all(|e| *e < 1.0), "{hand_off:?}");
+    }
+
+    #[test]
     fn one_measured_marker_and_two_single_camera_rays_fit_a_segment() {
         // The left foot where its template says; the model put it 25 mm off. Cameras 0 and 1
         // saw its first marker, camera 0 alone its second and third (depths 4 mm off), no
@@ -3026,6 +3226,20 @@ mod tests {
                     ..RefineConfig::default()
                 },
                 "subject_max_fits",
+            ),
+            (
+                RefineConfig {
+                    limb_filter_process_mm: -1.0,
+                    ..RefineConfig::default()
+                },
+                "limb_filter_process_mm",
+            ),
+            (
+                RefineConfig {
+                    limb_filter_unfitted_sigma_mm: 0.0,
+                    ..RefineConfig::default()
+                },
+                "limb_filter_unfitted_sigma_mm",
             ),
             (
                 RefineConfig {
