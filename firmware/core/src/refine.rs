@@ -82,8 +82,9 @@
 //!     toe joint's place relative to the shoulder or hip joint its limb hangs from
 //!     ([`LIMB_JOINTS`]) is filtered over the frame sets that follow one another (a
 //!     constant-velocity Kalman filter), a place a segment fit gave weighed more than one
-//!     the model and the field gave: an unmeasured limb no longer jumps with the model's
-//!     guess from one frame set to the next. The markers are not filtered.
+//!     the model and the field gave, and such a guess the more the labelled markers near
+//!     it on the body moved it: an unmeasured limb no longer jumps with the model's guess
+//!     from one frame set to the next. The markers are not filtered.
 //!
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
@@ -252,8 +253,13 @@ pub struct RefineConfig {
     /// the segment, [`SegmentJoint::spread_mm`]), standard deviation, mm.
     pub limb_filter_fitted_sigma_mm: f32,
     /// How far off a limb joint no fit placed (the model's, moved by the field) is taken
-    /// to be, standard deviation, mm.
+    /// to be with no labelled marker near it on the body, standard deviation, mm.
     pub limb_filter_unfitted_sigma_mm: f32,
+    /// Each labelled marker near such a joint on the body (its Gaussian weight in the
+    /// field on the body's distances, [`JOINT_MARKER_MM`]) divides that variance by one
+    /// more times this: a guess the measured markers moved is trusted more (0: the same
+    /// for all).
+    pub limb_filter_marker_weight: f32,
 }
 
 impl Default for RefineConfig {
@@ -305,7 +311,8 @@ impl Default for RefineConfig {
             joint_model_sigma_mm: 40.0,
             limb_filter_process_mm: 15.0,
             limb_filter_fitted_sigma_mm: 5.0,
-            limb_filter_unfitted_sigma_mm: 30.0,
+            limb_filter_unfitted_sigma_mm: 100.0,
+            limb_filter_marker_weight: 8.0,
         }
     }
 }
@@ -384,6 +391,7 @@ impl RefineConfig {
             ),
             ("joint_model_sigma_mm", self.joint_model_sigma_mm),
             ("limb_filter_process_mm", self.limb_filter_process_mm),
+            ("limb_filter_marker_weight", self.limb_filter_marker_weight),
         ];
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -1236,26 +1244,17 @@ impl Refiner {
             return;
         }
         let q2 = cfg.limb_filter_process_mm * cfg.limb_filter_process_mm;
-        for (track, &(j, anchor)) in self.limbs.iter_mut().zip(LIMB_JOINTS.iter()) {
+        let sigmas: [f32; LIMB_JOINTS.len()] =
+            core::array::from_fn(|n| self.limb_sigma_mm(LIMB_JOINTS[n].0, fitted));
+        for ((track, &(j, anchor)), sigma) in
+            self.limbs.iter_mut().zip(LIMB_JOINTS.iter()).zip(sigmas)
+        {
             let (at, from) = (joints[j], joints[anchor]);
             if !(at.is_finite() && from.is_finite()) {
                 track.live = false;
                 continue;
             }
             let z = at - from;
-            let mut sigma = cfg.limb_filter_unfitted_sigma_mm;
-            for sj in SEGMENT_JOINTS {
-                if sj.joint as usize == j
-                    && sj.spread_mm <= cfg.segment_joint_spread_mm
-                    && fitted.get(sj.segment as usize).is_some_and(|f| f.is_some())
-                {
-                    let s = sqrt(
-                        cfg.limb_filter_fitted_sigma_mm * cfg.limb_filter_fitted_sigma_mm
-                            + sj.spread_mm * sj.spread_mm,
-                    );
-                    sigma = sigma.min(s);
-                }
-            }
             let r = sigma * sigma;
             if !track.live {
                 *track = LimbTrack {
@@ -1283,6 +1282,39 @@ impl Refiner {
             track.p_xx = p_xx * (1.0 - k_x);
             joints[j] = from + track.offset_mm;
         }
+    }
+
+    /// How far off limb joint `j`'s place in this frame set may be (step 12), standard
+    /// deviation, mm: a fit's (`limb_filter_fitted_sigma_mm` with the joint's spread on
+    /// the segment), else the model's and the field's (`limb_filter_unfitted_sigma_mm`,
+    /// less where labelled markers are near it on the body: `limb_filter_marker_weight`).
+    fn limb_sigma_mm(&self, j: usize, fitted: &[Option<Similarity>; JOINT_COUNT]) -> f32 {
+        let cfg = &self.config;
+        let mut sigma = cfg.limb_filter_unfitted_sigma_mm;
+        if cfg.limb_filter_marker_weight > 0.0 {
+            let inv = 1.0 / (2.0 * cfg.field_scale_mm * cfg.field_scale_mm);
+            let mut weight = 0.0;
+            for (k, l) in self.label.iter().enumerate() {
+                if l.is_some() {
+                    let d = JOINT_MARKER_MM[j][k];
+                    weight += exp(-d * d * inv);
+                }
+            }
+            sigma /= sqrt(1.0 + weight * cfg.limb_filter_marker_weight);
+        }
+        for sj in SEGMENT_JOINTS {
+            if sj.joint as usize == j
+                && sj.spread_mm <= cfg.segment_joint_spread_mm
+                && fitted.get(sj.segment as usize).is_some_and(|f| f.is_some())
+            {
+                let fit = sqrt(
+                    cfg.limb_filter_fitted_sigma_mm * cfg.limb_filter_fitted_sigma_mm
+                        + sj.spread_mm * sj.spread_mm,
+                );
+                sigma = sigma.min(fit);
+            }
+        }
+        sigma
     }
 
     /// Labelled markers at their triangulated points, the others carried by the field.
@@ -2623,6 +2655,53 @@ mod tests {
     }
 
     #[test]
+    fn a_limb_guess_near_labelled_markers_is_trusted_more_and_a_fitted_one_most() {
+        let mut r = Refiner::new(RefineConfig::default());
+        let none = [None; JOINT_COUNT];
+        let cfg = r.config;
+        // Nothing labelled: a guess is the model's alone.
+        assert_eq!(
+            r.limb_sigma_mm(joint::LEFT_HAND, &none),
+            cfg.limb_filter_unfitted_sigma_mm
+        );
+        // The left forearm's markers labelled: the left hand's guess moved with them, the
+        // right ankle's (far on the body) not.
+        for i in segment_members(joint::LEFT_FORE_ARM) {
+            r.label[i] = Some(0);
+        }
+        let hand = r.limb_sigma_mm(joint::LEFT_HAND, &none);
+        let ankle = r.limb_sigma_mm(joint::RIGHT_FOOT, &none);
+        assert!(hand < 0.3 * cfg.limb_filter_unfitted_sigma_mm, "{hand}");
+        assert!(
+            (ankle - cfg.limb_filter_unfitted_sigma_mm).abs() < 0.01,
+            "{ankle}"
+        );
+        // The forearm fitted: the hand is the fit's, its spread on the segment with it.
+        let mut fitted = none;
+        fitted[joint::LEFT_FORE_ARM] = Some(Similarity {
+            rotation: glam::Quat::IDENTITY,
+            scale: 1.0,
+            translation: Vec3::ZERO,
+        });
+        let spread = SEGMENT_JOINTS
+            .iter()
+            .find(|sj| {
+                sj.segment as usize == joint::LEFT_FORE_ARM && sj.joint as usize == joint::LEFT_HAND
+            })
+            .map(|sj| sj.spread_mm)
+            .unwrap();
+        let fit = r.limb_sigma_mm(joint::LEFT_HAND, &fitted);
+        let want = (cfg.limb_filter_fitted_sigma_mm.powi(2) + spread * spread).sqrt();
+        assert!((fit - want).abs() < 1e-4, "{fit} against {want}");
+        // Off: every guess alike.
+        r.config.limb_filter_marker_weight = 0.0;
+        assert_eq!(
+            r.limb_sigma_mm(joint::LEFT_HAND, &none),
+            cfg.limb_filter_unfitted_sigma_mm
+        );
+    }
+
+    #[test]
     fn one_measured_marker_and_two_single_camera_rays_fit_a_segment() {
         // The left foot where its template says; the model put it 25 mm off. Cameras 0 and 1
         // saw its first marker, camera 0 alone its second and third (depths 4 mm off), no
@@ -3240,6 +3319,13 @@ mod tests {
                     ..RefineConfig::default()
                 },
                 "limb_filter_unfitted_sigma_mm",
+            ),
+            (
+                RefineConfig {
+                    limb_filter_marker_weight: f32::NAN,
+                    ..RefineConfig::default()
+                },
+                "limb_filter_marker_weight",
             ),
             (
                 RefineConfig {
