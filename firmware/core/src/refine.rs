@@ -83,8 +83,9 @@
 //!     ([`LIMB_JOINTS`]) is filtered over the frame sets that follow one another (a
 //!     constant-velocity Kalman filter), a place a segment fit gave weighed more than one
 //!     the model and the field gave, and such a guess the more the labelled markers near
-//!     it on the body moved it: an unmeasured limb no longer jumps with the model's guess
-//!     from one frame set to the next. The markers are not filtered.
+//!     it on the body moved it, and a move the constant velocity does not explain is
+//!     taken at once (`limb_filter_maneuver_gate`): an unmeasured limb no longer jumps with
+//!     the model's guess from one frame set to the next. The markers are not filtered.
 //!
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
@@ -248,6 +249,7 @@ pub struct RefineConfig {
     /// **Limb filter** (step 12): the random change, from one frame set to the next, of a
     /// limb joint's motion relative to its shoulder or hip joint (a constant-velocity
     /// Kalman filter's process noise per frame set, chosen at the rig's 30 Hz; 0: off), mm.
+    /// Faster moves are taken by `limb_filter_maneuver_gate`.
     pub limb_filter_process_mm: f32,
     /// How far off a limb joint a segment fit placed is taken to be (with its spread on
     /// the segment, [`SegmentJoint::spread_mm`]), standard deviation, mm.
@@ -260,6 +262,11 @@ pub struct RefineConfig {
     /// more times this: a guess the measured markers moved is trusted more (0: the same
     /// for all).
     pub limb_filter_marker_weight: f32,
+    /// A place more than this many standard deviations from the filter's prediction (per
+    /// axis) is a move the constant velocity does not explain: the prediction's variance
+    /// is raised to what the place says, so the filter takes it at once instead of
+    /// lagging behind (0: never).
+    pub limb_filter_maneuver_gate: f32,
 }
 
 impl Default for RefineConfig {
@@ -309,10 +316,11 @@ impl Default for RefineConfig {
             subject_prior_fits: 1.0,
             subject_max_fits: 50,
             joint_model_sigma_mm: 40.0,
-            limb_filter_process_mm: 15.0,
+            limb_filter_process_mm: 10.0,
             limb_filter_fitted_sigma_mm: 5.0,
             limb_filter_unfitted_sigma_mm: 100.0,
             limb_filter_marker_weight: 8.0,
+            limb_filter_maneuver_gate: 2.5,
         }
     }
 }
@@ -392,6 +400,7 @@ impl RefineConfig {
             ("joint_model_sigma_mm", self.joint_model_sigma_mm),
             ("limb_filter_process_mm", self.limb_filter_process_mm),
             ("limb_filter_marker_weight", self.limb_filter_marker_weight),
+            ("limb_filter_maneuver_gate", self.limb_filter_maneuver_gate),
         ];
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -1269,12 +1278,18 @@ impl Refiner {
             }
             // Predict one frame set on, then weigh in this one's place.
             let x = track.offset_mm + track.velocity_mm;
-            let p_xx = track.p_xx + 2.0 * track.p_xv + track.p_vv + q2 / 4.0;
+            let mut p_xx = track.p_xx + 2.0 * track.p_xv + track.p_vv + q2 / 4.0;
             let p_xv = track.p_xv + track.p_vv + q2 / 2.0;
             let p_vv = track.p_vv + q2;
+            let innovation = z - x;
+            // A move the constant velocity does not explain: take it at once.
+            let gate = cfg.limb_filter_maneuver_gate;
+            let per_axis = innovation.length_squared() / 3.0;
+            if gate > 0.0 && per_axis > gate * gate * (p_xx + r) {
+                p_xx += per_axis - gate * gate * (p_xx + r);
+            }
             let k_x = p_xx / (p_xx + r);
             let k_v = p_xv / (p_xx + r);
-            let innovation = z - x;
             track.offset_mm = x + innovation * k_x;
             track.velocity_mm += innovation * k_v;
             track.p_vv = p_vv - k_v * p_xv;
@@ -2652,6 +2667,41 @@ mod tests {
         });
         assert!(ankle.iter().all(|e| (e - 40.0).abs() < 1e-3), "{ankle:?}");
         assert!(hand_off.iter().all(|e| *e < 1.0), "{hand_off:?}");
+    }
+
+    #[test]
+    fn a_limb_move_the_prediction_cannot_explain_is_taken_at_once() {
+        // An ankle 800 mm below its hip for 30 sets, then kicked 200 mm out on every axis
+        // and held there; every place a guess of 30 mm.
+        let after_kick = |gate: f32| {
+            let mut r = Refiner::new(RefineConfig {
+                limb_filter_marker_weight: 0.0,
+                limb_filter_unfitted_sigma_mm: 30.0,
+                limb_filter_maneuver_gate: gate,
+                ..RefineConfig::default()
+            });
+            let none = [None; JOINT_COUNT];
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            let still = Vec3::new(0.0, 100.0, 0.0);
+            let kicked = still + Vec3::splat(200.0);
+            let mut errors = [0.0f32; 3];
+            for t in 0..33 {
+                let truth = if t < 30 { still } else { kicked };
+                joints[joint::RIGHT_FOOT] = truth;
+                r.filter_limbs(&mut joints, &none);
+                if t < 30 {
+                    assert!(joints[joint::RIGHT_FOOT].distance(truth) < 1e-2);
+                } else {
+                    errors[t - 30] = joints[joint::RIGHT_FOOT].distance(truth);
+                }
+            }
+            errors
+        };
+        let gated = after_kick(2.5);
+        let lagging = after_kick(0.0);
+        assert!(gated[0] < 20.0, "{gated:?}");
+        assert!(lagging[0] > 100.0, "{lagging:?} (the kick is 346 mm)");
+        assert!(gated.iter().all(|e| *e < 20.0), "{gated:?}");
     }
 
     #[test]
