@@ -1239,10 +1239,10 @@ impl Refiner {
 
     /// Step 12: each limb joint's place relative to the joint its limb hangs from
     /// ([`LIMB_JOINTS`]) is filtered over the frame sets (constant velocity, process noise
-    /// `limb_filter_process_mm`), each frame set's place weighed by how far off it may be:
-    /// a joint a segment fit placed by `limb_filter_fitted_sigma_mm` with its spread on the
-    /// segment, any other (the model's, moved by the field) by
-    /// `limb_filter_unfitted_sigma_mm`. The first frame set of a track takes its places.
+    /// `limb_filter_process_mm`), each frame set's place weighed by how far off it may be
+    /// ([`Self::limb_sigma_mm`]); a place beyond `limb_filter_maneuver_gate` standard
+    /// deviations of the prediction is a move, taken at once. The first frame set of a
+    /// track takes its places.
     fn filter_limbs(
         &mut self,
         joints: &mut [Vec3; JOINT_COUNT],
