@@ -803,8 +803,8 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_known_offset_gives_known_metrics_and_zero_angles() {
+    /// The first pose of the simulator's procedural walk: its joints and markers.
+    fn walking_body() -> ([Vec3; JOINT_COUNT], [Vec3; MARKER_COUNT]) {
         let mut pose = democap_sim::body::BodyPose::default();
         democap_sim::motion::MotionSource::sample(
             &democap_sim::ProceduralWalk::new(1),
@@ -815,7 +815,12 @@ mod tests {
         joints.copy_from_slice(pose.joints());
         let mut ms = [democap_sim::body::MarkerState::default(); MARKER_COUNT];
         democap_sim::body::markers(&pose, &mut ms);
-        let markers = ms.map(|m| m.position_mm);
+        (joints, ms.map(|m| m.position_mm))
+    }
+
+    #[test]
+    fn a_known_offset_gives_known_metrics_and_zero_angles() {
+        let (joints, markers) = walking_body();
         let truth = truth_of(joints, markers);
         // Everything shifted by (30, 40, 0): every error is 50 mm, orientations unchanged.
         let shift = Vec3::new(30.0, 40.0, 0.0);
@@ -858,17 +863,7 @@ mod tests {
 
     #[test]
     fn the_region_table_splits_the_error_by_the_hips_distance_from_the_volume_centre() {
-        let mut pose = democap_sim::body::BodyPose::default();
-        democap_sim::motion::MotionSource::sample(
-            &democap_sim::ProceduralWalk::new(1),
-            0,
-            &mut pose,
-        );
-        let mut joints = [Vec3::ZERO; JOINT_COUNT];
-        joints.copy_from_slice(pose.joints());
-        let mut ms = [democap_sim::body::MarkerState::default(); MARKER_COUNT];
-        democap_sim::body::markers(&pose, &mut ms);
-        let markers = ms.map(|m| m.position_mm);
+        let (joints, markers) = walking_body();
         // The body with its hips over the centre, and moved 1,100 mm out (x and z).
         let centred = |p: Vec3| p - Vec3::new(joints[0].x, 0.0, joints[0].z);
         let out = Vec3::new(660.0, 0.0, -880.0);
