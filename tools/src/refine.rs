@@ -350,17 +350,9 @@ pub fn refine_tables(
     centres: &[Option<Vec3>; MAX_CAMERAS],
 ) -> Result<RefineTables, String> {
     use democap_core::refine::{YAW_BINS, body_forward, yaw_bin};
-    let p = dir.join("marker_seen_by.npy");
-    let bytes = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
-    let (shape, seen) = npy::decode::<u8>(&bytes).map_err(|e| format!("{}: {e}", p.display()))?;
+    // The load checks `marker_seen_by.npy`'s shape against the split's samples.
     let truth = DatasetTruth::load(dir)?;
     let n = truth.len();
-    if shape != [n, MARKER_COUNT] {
-        return Err(format!(
-            "{}: marker_seen_by.npy has shape {shape:?}, expected [{n}, {MARKER_COUNT}]",
-            dir.display()
-        ));
-    }
     if n == 0 {
         return Err(format!("{}: the split has no samples", dir.display()));
     }
@@ -379,7 +371,7 @@ pub fn refine_tables(
             };
             total[b] += 1;
             for (k, count) in seen_count.iter_mut().enumerate() {
-                if seen[s * MARKER_COUNT + k] & (1 << c) != 0 {
+                if truth.marker_seen_by[s][k] & (1 << c) != 0 {
                     count[b] += 1;
                 }
             }
