@@ -1307,14 +1307,10 @@ impl Refiner {
         let cfg = &self.config;
         let mut sigma = cfg.limb_filter_unfitted_sigma_mm;
         if cfg.limb_filter_marker_weight > 0.0 {
-            let inv = 1.0 / (2.0 * cfg.field_scale_mm * cfg.field_scale_mm);
-            let mut weight = 0.0;
-            for (k, l) in self.label.iter().enumerate() {
-                if l.is_some() {
-                    let d = JOINT_MARKER_MM[j][k];
-                    weight += exp(-d * d * inv);
-                }
-            }
+            let weight: f32 = self
+                .labelled_weights(&JOINT_MARKER_MM[j])
+                .map(|(_, _, w)| w)
+                .sum();
             sigma /= sqrt(1.0 + weight * cfg.limb_filter_marker_weight);
         }
         for sj in SEGMENT_JOINTS {
@@ -2099,17 +2095,27 @@ impl Refiner {
     /// The labelled markers' displacements, weighted by their body distances to the point
     /// being moved (`distances_mm[k]`: its mean distance from marker `k`).
     fn field(&self, distances_mm: &[f32; MARKER_COUNT], shrink: f32) -> Vec3 {
-        let inv = 1.0 / (2.0 * self.config.field_scale_mm * self.config.field_scale_mm);
         let mut sum = Vec3::ZERO;
         let mut weight = 0.0;
-        for (k, l) in self.label.iter().enumerate() {
-            let Some(t) = l else { continue };
-            let d = distances_mm[k];
-            let w = exp(-d * d * inv);
-            sum += (self.triangulated[*t as usize].position_world_mm - self.predicted[k]) * w;
+        for (k, t, w) in self.labelled_weights(distances_mm) {
+            sum += (self.triangulated[t as usize].position_world_mm - self.predicted[k]) * w;
             weight += w;
         }
         sum / (weight + shrink).max(1e-12)
+    }
+
+    /// Each labelled marker (its index and its triangulated point's) with its weight in
+    /// the field for a point at `distances_mm` from the markers on the body: a Gaussian
+    /// of `field_scale_mm`.
+    fn labelled_weights<'a>(
+        &'a self,
+        distances_mm: &'a [f32; MARKER_COUNT],
+    ) -> impl Iterator<Item = (usize, u8, f32)> + 'a {
+        let inv = 1.0 / (2.0 * self.config.field_scale_mm * self.config.field_scale_mm);
+        self.label.iter().enumerate().filter_map(move |(k, l)| {
+            let d = distances_mm[k];
+            l.map(|t| (k, t, exp(-d * d * inv)))
+        })
     }
 }
 
