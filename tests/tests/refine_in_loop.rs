@@ -15,23 +15,48 @@ use democap_tests::{FP32_MODEL, receive};
 /// The two loop runs take the same cores; one at a time.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-/// (report, solved frames received, markers with exactly two cameras in their mask)
-fn run(no_refine: bool) -> (democap::run::RunReport, u64, u64) {
+/// What the receiver saw of the solved frames.
+#[derive(Clone, Copy, Debug, Default)]
+struct Seen {
+    solved: u64,
+    /// Markers with exactly two cameras in their mask, and their confidences summed (0..255).
+    two_camera_markers: u64,
+    two_camera_confidence: f64,
+    /// Every other marker, and their confidences summed.
+    other_markers: u64,
+    other_confidence: f64,
+    /// Per frame the joints' mean confidence (0..1), summed.
+    joint_confidence: f64,
+}
+
+/// (report, what the receiver saw)
+fn run_seen(no_refine: bool, status_interval_secs: f64) -> (democap::run::RunReport, Seen) {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let counts = Arc::new(Mutex::new((0u64, 0u64)));
+    let counts = Arc::new(Mutex::new(Seen::default()));
     let c = counts.clone();
     let (port, receiver) = receive(move |d| {
         if d.flags & FLAG_NOT_SOLVED != 0 {
             return;
         }
         let mut n = c.lock().unwrap();
-        n.0 += 1;
-        n.1 += d
+        n.solved += 1;
+        for m in &d.frame.markers {
+            if m.camera_mask.count_ones() == 2 {
+                n.two_camera_markers += 1;
+                n.two_camera_confidence += f64::from(m.confidence);
+            } else {
+                n.other_markers += 1;
+                n.other_confidence += f64::from(m.confidence);
+            }
+        }
+        let joints = d.frame.joints.len().max(1) as f64;
+        n.joint_confidence += d
             .frame
-            .markers
+            .joints
             .iter()
-            .filter(|m| m.camera_mask.count_ones() == 2)
-            .count() as u64;
+            .map(|j| f64::from(j.confidence) / 255.0)
+            .sum::<f64>()
+            / joints;
     });
     let args = RunArgs {
         frames: Some(90),
@@ -43,13 +68,19 @@ fn run(no_refine: bool) -> (democap::run::RunReport, u64, u64) {
         udp: format!("127.0.0.1:{port}"),
         http: "off".into(),
         discovery: "off".into(),
-        status_interval_secs: 60.0,
+        status_interval_secs,
         ..RunArgs::default()
     };
     let report = democap::run::run_with_report(&args).unwrap();
     receiver.join().unwrap();
     let n = *counts.lock().unwrap();
-    (report, n.0, n.1)
+    (report, n)
+}
+
+/// (report, solved frames received, markers with exactly two cameras in their mask)
+fn run(no_refine: bool) -> (democap::run::RunReport, u64, u64) {
+    let (report, n) = run_seen(no_refine, 60.0);
+    (report, n.solved, n.two_camera_markers)
 }
 
 #[test]
@@ -89,6 +120,9 @@ fn solved_frames_carry_markers_measured_by_two_cameras_unless_refinement_is_off(
     assert!(solved >= 10, "{solved} solved frames received");
     assert_eq!(plain.measured_markers_per_set, 0.0);
     assert_eq!(plain.segments_per_set, 0.0);
+    // Nor a judgement of each joint: the network's own heatmap peaks go out as the
+    // confidences, and the run reports no mean joint confidence.
+    assert!(plain.mean_joint_confidence.is_nan());
     // Without the refinement a two-camera mask comes only from the rare merged cloud point
     // (0.35 % of the points in the datasets).
     let plain_per_frame = two_camera_markers as f64 / solved as f64;
@@ -96,6 +130,48 @@ fn solved_frames_carry_markers_measured_by_two_cameras_unless_refinement_is_off(
         plain_per_frame < 0.25 * refined_per_frame,
         "two-camera markers per frame: {plain_per_frame:.2} unrefined, {refined_per_frame:.2} refined"
     );
+}
+
+#[test]
+fn each_marker_and_joint_is_sent_with_its_chance_of_being_within_50_mm() {
+    let (report, seen) = run_seen(false, 0.5);
+    assert!(seen.solved >= 10, "{seen:?}");
+    // The status intervals judged how well the cameras cover the walking performer, and
+    // said it once (a change of coverage is said when it happens).
+    let coverage: Vec<&String> = report
+        .state_changes
+        .iter()
+        .filter(|l| l.starts_with("the performer is "))
+        .collect();
+    assert!(
+        !coverage.is_empty() && coverage[0].contains("covered (mean joint confidence "),
+        "{:#?}",
+        report.state_changes
+    );
+    assert!(
+        coverage
+            .windows(2)
+            .all(|w| w[0].split(" (").next() != w[1].split(" (").next()),
+        "{coverage:#?}"
+    );
+    // The joints' mean confidence on the wire is the run's (to the wire's 1/255 steps).
+    let on_wire = seen.joint_confidence / seen.solved as f64;
+    let said = report.mean_joint_confidence;
+    assert!(said > 0.0 && said <= 1.0, "{said}");
+    assert!(
+        (on_wire - said).abs() < 0.01,
+        "{on_wire:.4} on the wire, {said:.4} in the report"
+    );
+    // Markers two cameras' rays placed are sent as far surer than the rest (the tables say
+    // 97 % and more of those end within 50 mm).
+    let two = seen.two_camera_confidence / seen.two_camera_markers.max(1) as f64;
+    let other = seen.other_confidence / seen.other_markers.max(1) as f64;
+    assert!(
+        seen.two_camera_markers > 0 && seen.other_markers > 0,
+        "{seen:?}"
+    );
+    assert!(two > 230.0, "{two:.1} / 255 for the two-camera markers");
+    assert!(two > other + 20.0, "{two:.1} against {other:.1} / 255");
 }
 
 #[test]

@@ -73,6 +73,7 @@ impl MeanPose {
         Predictions {
             markers: Some(pm),
             joints: Some(pj),
+            ..Predictions::default()
         }
     }
 }
@@ -96,5 +97,6 @@ pub fn nearest_raw_point(split: &DatasetTruth) -> Predictions {
     Predictions {
         markers: Some(markers),
         joints: None,
+        ..Predictions::default()
     }
 }

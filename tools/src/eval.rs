@@ -330,15 +330,46 @@ impl DatasetTruth {
 }
 
 /// Predictions for a split: predicted markers and/or joints per sample (files
-/// `pred_markers_mm.npy` [n, 53, 3] and `pred_joints_mm.npy` [n, 19, 3]; either may be absent).
+/// `pred_markers_mm.npy` [n, 53, 3] and `pred_joints_mm.npy` [n, 19, 3]; either may be absent),
+/// and optionally how likely each is within 50 mm of the truth, as the box sends it
+/// (`pred_marker_confidence.npy` [n, 53] and `pred_joint_confidence.npy` [n, 19], 0..1:
+/// `democap-eval refine` writes them from the refinement's evidence).
 #[derive(Clone, Debug, Default)]
 pub struct Predictions {
     pub markers: Option<Vec<[Vec3; MARKER_COUNT]>>,
     pub joints: Option<Vec<[Vec3; JOINT_COUNT]>>,
+    pub marker_confidence: Option<Vec<[f32; MARKER_COUNT]>>,
+    pub joint_confidence: Option<Vec<[f32; JOINT_COUNT]>>,
 }
 
 pub const PRED_MARKERS: &str = "pred_markers_mm.npy";
 pub const PRED_JOINTS: &str = "pred_joints_mm.npy";
+pub const PRED_MARKER_CONFIDENCE: &str = "pred_marker_confidence.npy";
+pub const PRED_JOINT_CONFIDENCE: &str = "pred_joint_confidence.npy";
+
+/// An optional [n, N] confidence file of a predictions folder, each value in 0..1.
+fn load_confidence<const N: usize>(
+    dir: &Path,
+    name: &str,
+) -> Result<Option<Vec<[f32; N]>>, String> {
+    if !dir.join(name).exists() {
+        return Ok(None);
+    }
+    let (shape, d) = read_npy::<f32>(dir, name)?;
+    if shape.len() != 2 || shape[1] != N {
+        return Err(format!("{name}: shape {shape:?}, expected [n, {N}]"));
+    }
+    if let Some(bad) = d.iter().find(|c| !(0.0..=1.0).contains(*c)) {
+        return Err(format!(
+            "{name}: a confidence of {bad}, outside 0..1 (the chance of being within 50 mm)"
+        ));
+    }
+    Ok(Some(
+        d.chunks_exact(N)
+            .map(|c| std::array::from_fn(|k| c[k]))
+            .collect(),
+    ))
+}
 
 impl Predictions {
     pub fn load(dir: &Path) -> Result<Self, String> {
@@ -370,7 +401,38 @@ impl Predictions {
                 dir.display()
             ));
         }
-        Ok(Self { markers, joints })
+        let marker_confidence = load_confidence::<MARKER_COUNT>(dir, PRED_MARKER_CONFIDENCE)?;
+        let joint_confidence = load_confidence::<JOINT_COUNT>(dir, PRED_JOINT_CONFIDENCE)?;
+        for (name, conf, of, what) in [
+            (
+                PRED_MARKER_CONFIDENCE,
+                marker_confidence.as_ref().map(Vec::len),
+                markers.as_ref().map(Vec::len),
+                PRED_MARKERS,
+            ),
+            (
+                PRED_JOINT_CONFIDENCE,
+                joint_confidence.as_ref().map(Vec::len),
+                joints.as_ref().map(Vec::len),
+                PRED_JOINTS,
+            ),
+        ] {
+            if let Some(c) = conf
+                && of != Some(c)
+            {
+                return Err(format!(
+                    "{}: {name} covers {c} samples but {what} {}",
+                    dir.display(),
+                    of.map_or("is absent".into(), |n| format!("covers {n}"))
+                ));
+            }
+        }
+        Ok(Self {
+            markers,
+            joints,
+            marker_confidence,
+            joint_confidence,
+        })
     }
 
     /// Writes the predictions in the format [`Self::load`] reads.
@@ -393,6 +455,20 @@ impl Predictions {
                 PRED_JOINTS,
                 &[j.len(), JOINT_COUNT, 3],
                 j.iter().flatten().flat_map(|v| v.to_array()).collect(),
+            )?;
+        }
+        if let Some(c) = &self.marker_confidence {
+            write(
+                PRED_MARKER_CONFIDENCE,
+                &[c.len(), MARKER_COUNT],
+                c.iter().flatten().copied().collect(),
+            )?;
+        }
+        if let Some(c) = &self.joint_confidence {
+            write(
+                PRED_JOINT_CONFIDENCE,
+                &[c.len(), JOINT_COUNT],
+                c.iter().flatten().copied().collect(),
             )?;
         }
         Ok(())
@@ -440,6 +516,132 @@ pub struct RegionRow {
     pub pck50_joints: Option<f64>,
     /// This region's part of the split's summed joint error.
     pub joint_error_share: Option<f64>,
+    /// The mean of the predictions' joint confidences here (the box's own estimate of the
+    /// share within 50 mm, beside `pck50_joints`), where the predictions carry them.
+    pub mean_joint_confidence: Option<f64>,
+}
+
+/// The upper edges of [`Calibration::rows`] but the last (which ends at 1).
+pub const CONFIDENCE_EDGES: [f64; 9] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
+
+/// The keypoints whose confidence is `from` to `to`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ConfidenceRow {
+    pub from: f64,
+    pub to: f64,
+    pub keypoints: usize,
+    /// Of the keypoints scored.
+    pub share: f64,
+    pub mean_confidence: f64,
+    /// The share of them within 50 mm of the truth (what the confidence promises).
+    pub within_50mm: f64,
+    pub mean_error_mm: f64,
+}
+
+/// How well a confidence (the chance of being within 50 mm) matches what happened.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Calibration {
+    /// Keypoints with a finite prediction and a finite truth.
+    pub keypoints: usize,
+    pub mean_confidence: f64,
+    pub within_50mm: f64,
+    /// The rows' `|mean_confidence - within_50mm|`, weighed by their shares (0: calibrated).
+    pub calibration_error: f64,
+    /// Mean of `(confidence - [within 50 mm])^2`.
+    pub brier: f64,
+    /// The same for one constant confidence at the split's own share within 50 mm, the best
+    /// a confidence that says nothing about each keypoint can do.
+    pub brier_constant: f64,
+    /// `1 - brier / brier_constant`: above 0, the confidence tells keypoints apart.
+    pub brier_skill: f64,
+    /// Per sample: the correlation of its mean confidence with its share within 50 mm.
+    pub sample_correlation: f64,
+    pub rows: Vec<ConfidenceRow>,
+}
+
+/// The calibration of per-sample (confidence, error in mm) pairs; `None` without any.
+pub fn calibration(samples: &[Vec<(f32, f32)>]) -> Option<Calibration> {
+    let bins = CONFIDENCE_EDGES.len() + 1;
+    // Per row: count, summed confidence, hits, summed error.
+    let mut rows = vec![(0usize, 0.0f64, 0usize, 0.0f64); bins];
+    let (mut n, mut conf_sum, mut hits, mut brier) = (0usize, 0.0f64, 0usize, 0.0f64);
+    // Per sample: mean confidence and share within 50 mm.
+    let mut per_sample = Vec::new();
+    for s in samples {
+        if s.is_empty() {
+            continue;
+        }
+        let (mut c_sum, mut h) = (0.0f64, 0usize);
+        for &(c, e) in s {
+            let c = f64::from(c);
+            let hit = e < 50.0;
+            let row = CONFIDENCE_EDGES.iter().take_while(|t| c >= **t).count();
+            let r = &mut rows[row];
+            r.0 += 1;
+            r.1 += c;
+            r.2 += usize::from(hit);
+            r.3 += f64::from(e);
+            n += 1;
+            conf_sum += c;
+            hits += usize::from(hit);
+            brier += (c - f64::from(u8::from(hit))).powi(2);
+            c_sum += c;
+            h += usize::from(hit);
+        }
+        per_sample.push((c_sum / s.len() as f64, h as f64 / s.len() as f64));
+    }
+    if n == 0 {
+        return None;
+    }
+    let within = hits as f64 / n as f64;
+    let brier = brier / n as f64;
+    let brier_constant = within * (1.0 - within);
+    let rows: Vec<ConfidenceRow> = rows
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.0 > 0)
+        .map(|(k, r)| ConfidenceRow {
+            from: if k == 0 { 0.0 } else { CONFIDENCE_EDGES[k - 1] },
+            to: CONFIDENCE_EDGES.get(k).copied().unwrap_or(1.0),
+            keypoints: r.0,
+            share: r.0 as f64 / n as f64,
+            mean_confidence: r.1 / r.0 as f64,
+            within_50mm: r.2 as f64 / r.0 as f64,
+            mean_error_mm: r.3 / r.0 as f64,
+        })
+        .collect();
+    let m = per_sample.len() as f64;
+    let (mc, mh) = per_sample
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (c, h)| (a + c / m, b + h / m));
+    let (mut cov, mut vc, mut vh) = (0.0, 0.0, 0.0);
+    for (c, h) in &per_sample {
+        cov += (c - mc) * (h - mh);
+        vc += (c - mc) * (c - mc);
+        vh += (h - mh) * (h - mh);
+    }
+    Some(Calibration {
+        keypoints: n,
+        mean_confidence: conf_sum / n as f64,
+        within_50mm: within,
+        calibration_error: rows
+            .iter()
+            .map(|r| r.share * (r.mean_confidence - r.within_50mm).abs())
+            .sum(),
+        brier,
+        brier_constant,
+        brier_skill: if brier_constant > 0.0 {
+            1.0 - brier / brier_constant
+        } else {
+            f64::NAN
+        },
+        sample_correlation: if vc > 1e-12 && vh > 1e-12 {
+            cov / (vc * vh).sqrt()
+        } else {
+            f64::NAN
+        },
+        rows,
+    })
 }
 
 /// The whole evaluation of one prediction set on one split.
@@ -456,6 +658,10 @@ pub struct Report {
     /// By the hips' distance from the volume centre ([`REGION_EDGES_MM`]); regions with no
     /// sample are left out.
     pub per_region: Vec<RegionRow>,
+    /// How well the predictions' confidences say which joints (the 17 scored) and markers
+    /// are within 50 mm, where the predictions carry them.
+    pub joint_confidence: Option<Calibration>,
+    pub marker_confidence: Option<Calibration>,
 }
 
 /// The [`REGION_EDGES_MM`] band of a true hips position.
@@ -472,6 +678,8 @@ struct RegionFrames {
     seen_by_two: usize,
     joints: Vec<Vec<Option<f32>>>,
     markers: Vec<Vec<Option<f32>>>,
+    /// Summed joint confidences and how many.
+    confidence: (f64, usize),
 }
 
 /// Per action: sample count, per-frame joint errors, per-frame marker errors.
@@ -512,6 +720,30 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
     let mut by_action: BTreeMap<String, ActionFrames> = BTreeMap::new();
     // Per region: samples, markers seen (any, two or more), joint and marker frames.
     let mut by_region: Vec<RegionFrames> = vec![Default::default(); REGION_EDGES_MM.len() + 1];
+    // Per sample: (confidence, error) of each scored joint and marker.
+    let mut joint_confidence = Vec::new();
+    let mut marker_confidence = Vec::new();
+    for (what, conf, of) in [
+        (
+            "joint",
+            pred.joint_confidence.as_ref().map(Vec::len),
+            pred.joints.as_ref().map(Vec::len),
+        ),
+        (
+            "marker",
+            pred.marker_confidence.as_ref().map(Vec::len),
+            pred.markers.as_ref().map(Vec::len),
+        ),
+    ] {
+        if let Some(c) = conf
+            && of != Some(c)
+        {
+            return Err(format!(
+                "{c} {what} confidences for {} {what} predictions",
+                of.unwrap_or(0)
+            ));
+        }
+    }
     for i in 0..n {
         let region = &mut by_region[region_of(truth.joints[i][joint::HIPS])];
         region.samples += 1;
@@ -530,6 +762,18 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
                 if let Some(e) = err(truth.joints[i][j], pj[i][j]) {
                     per_joint_err[j].push(e);
                 }
+            }
+            if let Some(pc) = &pred.joint_confidence {
+                let pairs: Vec<(f32, f32)> = EVAL_JOINTS
+                    .iter()
+                    .filter_map(|j| match err(truth.joints[i][*j], pj[i][*j]) {
+                        Some(Some(e)) => Some((pc[i][*j], e)),
+                        _ => None,
+                    })
+                    .collect();
+                region.confidence.0 += pairs.iter().map(|(c, _)| f64::from(*c)).sum::<f64>();
+                region.confidence.1 += pairs.len();
+                joint_confidence.push(pairs);
             }
             entry.1.push(f.clone());
             region.joints.push(f.clone());
@@ -550,6 +794,16 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
             let f: Vec<Option<f32>> = (0..MARKER_COUNT)
                 .filter_map(|k| err(truth.markers[i][k], pm[i][k]))
                 .collect();
+            if let Some(pc) = &pred.marker_confidence {
+                marker_confidence.push(
+                    (0..MARKER_COUNT)
+                        .filter_map(|k| match err(truth.markers[i][k], pm[i][k]) {
+                            Some(Some(e)) => Some((pc[i][k], e)),
+                            _ => None,
+                        })
+                        .collect(),
+                );
+            }
             entry.2.push(f.clone());
             region.markers.push(f.clone());
             marker_frames.push(f);
@@ -624,6 +878,8 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
                 pck50_joints: j.map(|j| j.pck50),
                 joint_error_share: (!r.joints.is_empty() && total_joint_error > 0.0)
                     .then(|| summed(&r.joints) / total_joint_error),
+                mean_joint_confidence: (r.confidence.1 > 0)
+                    .then(|| r.confidence.0 / r.confidence.1 as f64),
             }
         })
         .collect();
@@ -637,6 +893,8 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
         per_joint,
         per_action,
         per_region,
+        joint_confidence: calibration(&joint_confidence),
+        marker_confidence: calibration(&marker_confidence),
     })
 }
 
@@ -707,14 +965,14 @@ pub fn report_markdown(r: &Report) -> String {
         );
     }
     if !r.per_region.is_empty() {
-        s += "\n| hips from the volume centre (mm) | samples | share (%) | markers seen (any camera / two or more) | MPJPE (mm) | MPMPE (mm) | PCK3D@50 joints (%) | share of the joint error (%) |\n|---|---:|---:|---:|---:|---:|---:|---:|\n";
+        s += "\n| hips from the volume centre (mm) | samples | share (%) | markers seen (any camera / two or more) | MPJPE (mm) | MPMPE (mm) | PCK3D@50 joints (%) | mean joint confidence (%) | share of the joint error (%) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|\n";
         for g in &r.per_region {
             let band = match g.to_mm {
                 Some(to) => format!("{:.0}-{to:.0}", g.from_mm),
                 None => format!("{:.0} or more", g.from_mm),
             };
             s += &format!(
-                "| {band} | {} | {} | {:.1} / {:.1} | {} | {} | {} | {} |\n",
+                "| {band} | {} | {} | {:.1} / {:.1} | {} | {} | {} | {} | {} |\n",
                 g.samples,
                 opt(Some(100.0 * g.share), 1),
                 g.markers_seen,
@@ -722,9 +980,46 @@ pub fn report_markdown(r: &Report) -> String {
                 opt(g.mpjpe_mm, 1),
                 opt(g.mpmpe_mm, 1),
                 opt(g.pck50_joints.map(|p| 100.0 * p), 1),
+                opt(g.mean_joint_confidence.map(|p| 100.0 * p), 1),
                 opt(g.joint_error_share.map(|p| 100.0 * p), 1)
             );
         }
+    }
+    for (what, c) in [
+        ("joints", &r.joint_confidence),
+        ("markers", &r.marker_confidence),
+    ] {
+        if let Some(c) = c {
+            s += &calibration_markdown(what, c);
+        }
+    }
+    s
+}
+
+/// A [`Calibration`] as markdown: its summary line and its rows.
+pub fn calibration_markdown(what: &str, c: &Calibration) -> String {
+    let mut s = format!(
+        "\nConfidence of the {what} ({} scored): mean {:.1} %, within 50 mm {:.1} %; calibration error {:.1} points; Brier {:.4} against {:.4} for a constant (skill {:.3}); per sample, correlation with the share within 50 mm {:.3}.\n\n| confidence (%) | {what} | share (%) | mean confidence (%) | within 50 mm (%) | mean error (mm) |\n|---|---:|---:|---:|---:|---:|\n",
+        c.keypoints,
+        100.0 * c.mean_confidence,
+        100.0 * c.within_50mm,
+        100.0 * c.calibration_error,
+        c.brier,
+        c.brier_constant,
+        c.brier_skill,
+        c.sample_correlation
+    );
+    for row in &c.rows {
+        s += &format!(
+            "| {:.0}-{:.0} | {} | {:.1} | {:.1} | {:.1} | {:.1} |\n",
+            100.0 * row.from,
+            100.0 * row.to,
+            row.keypoints,
+            100.0 * row.share,
+            100.0 * row.mean_confidence,
+            100.0 * row.within_50mm,
+            row.mean_error_mm
+        );
     }
     s
 }
@@ -827,6 +1122,7 @@ mod tests {
         let pred = Predictions {
             markers: Some(vec![markers.map(|m| m + shift); 2]),
             joints: Some(vec![joints.map(|j| j + shift); 2]),
+            ..Predictions::default()
         };
         let r = evaluate("shift", &truth, &pred).unwrap();
         let j = r.joints.as_ref().unwrap();
@@ -843,6 +1139,7 @@ mod tests {
         let perfect = Predictions {
             markers: Some(vec![markers; 2]),
             joints: Some(vec![joints; 2]),
+            ..Predictions::default()
         };
         let r = evaluate("perfect", &truth, &perfect).unwrap();
         assert!(r.joints.as_ref().unwrap().mean_mm < 1e-6);
@@ -853,6 +1150,7 @@ mod tests {
         let short = Predictions {
             markers: None,
             joints: Some(vec![joints; 1]),
+            ..Predictions::default()
         };
         assert!(
             evaluate("short", &truth, &short)
@@ -888,6 +1186,7 @@ mod tests {
                 truth.joints[0].map(|j| j + near),
                 truth.joints[1].map(|j| j + far),
             ]),
+            ..Predictions::default()
         };
         let r = evaluate("regions", &truth, &pred).unwrap();
         assert_eq!(r.per_region.len(), 2, "{:?}", r.per_region);
@@ -905,14 +1204,118 @@ mod tests {
         assert!((a.share - 0.5).abs() < 1e-12);
         let md = report_markdown(&r);
         assert!(
-            md.contains("| 1000-1250 | 1 | 50.0 | 25.0 / 5.0 | 100.0 | 100.0 | 0.0 | 90.9 |"),
+            md.contains("| 1000-1250 | 1 | 50.0 | 25.0 / 5.0 | 100.0 | 100.0 | 0.0 | - | 90.9 |"),
             "{md}"
         );
+        // With the box's joint confidences: each region's mean beside its PCK.
+        let pred = Predictions {
+            joint_confidence: Some(vec![[0.9; JOINT_COUNT], [0.2; JOINT_COUNT]]),
+            ..pred
+        };
+        let r = evaluate("regions", &truth, &pred).unwrap();
+        let means: Vec<Option<f64>> = r
+            .per_region
+            .iter()
+            .map(|g| g.mean_joint_confidence)
+            .collect();
+        assert!((means[0].unwrap() - 0.9).abs() < 1e-6 && (means[1].unwrap() - 0.2).abs() < 1e-6);
+        assert!(report_markdown(&r).contains("| 0.0 | 20.0 | 90.9 |"));
         // Far out: the last band has no upper edge.
         truth.joints[1] = truth.joints[0].map(|j| j + 2.0 * out);
         let r = evaluate("regions", &truth, &pred).unwrap();
         assert_eq!(r.per_region[1].to_mm, None);
         assert!(report_markdown(&r).contains("| 1250 or more |"));
+    }
+
+    #[test]
+    fn a_confidence_is_scored_against_how_often_it_comes_true() {
+        // Sample A: three joints at 95 % within 50 mm (10, 20, 30 mm) and one at 15 % 80 mm
+        // off; sample B: two at 15 %, 90 and 10 mm off.
+        let samples = vec![
+            vec![(0.95, 10.0), (0.95, 20.0), (0.95, 30.0), (0.15, 80.0)],
+            vec![(0.15, 90.0), (0.15, 10.0)],
+            Vec::new(),
+        ];
+        let c = calibration(&samples).unwrap();
+        assert_eq!(c.keypoints, 6);
+        assert!((c.within_50mm - 4.0 / 6.0).abs() < 1e-12);
+        assert!((c.mean_confidence - (3.0 * 0.95 + 3.0 * 0.15) / 6.0).abs() < 1e-6);
+        // Rows 10-20 % (within 1 of 3) and 90-100 % (3 of 3).
+        assert_eq!(c.rows.len(), 2);
+        assert_eq!(
+            (c.rows[0].from, c.rows[0].to, c.rows[0].keypoints),
+            (0.1, 0.2, 3)
+        );
+        assert_eq!(
+            (c.rows[1].from, c.rows[1].to, c.rows[1].keypoints),
+            (0.9, 1.0, 3)
+        );
+        assert!((c.rows[0].within_50mm - 1.0 / 3.0).abs() < 1e-12);
+        assert!((c.rows[1].mean_error_mm - 20.0).abs() < 1e-9);
+        assert!((c.calibration_error - (0.5 * 0.05 + 0.5 * (1.0 / 3.0 - 0.15))).abs() < 1e-6);
+        // Brier: 3 x 0.05^2 + 0.15^2 + 0.15^2 + 0.85^2 over 6, against 2/3 x 1/3.
+        assert!((c.brier - 0.775 / 6.0).abs() < 1e-6);
+        assert!((c.brier_constant - 2.0 / 9.0).abs() < 1e-12);
+        assert!((c.brier_skill - (1.0 - 0.775 / 6.0 * 4.5)).abs() < 1e-5);
+        // Per sample: A (75 %, 3 of 4 within), B (15 %, 1 of 2): they rise together.
+        assert!((c.sample_correlation - 1.0).abs() < 1e-9);
+        let md = calibration_markdown("joints", &c);
+        assert!(
+            md.contains("| 90-100 | 3 | 50.0 | 95.0 | 100.0 | 20.0 |"),
+            "{md}"
+        );
+        // One constant confidence says nothing about which sample is better.
+        let flat = calibration(&[vec![(0.5, 10.0)], vec![(0.5, 90.0)]]).unwrap();
+        assert!(flat.sample_correlation.is_nan() && flat.brier_skill.abs() < 1e-12);
+        assert!(calibration(&[Vec::new()]).is_none());
+    }
+
+    #[test]
+    fn confidence_files_that_cannot_be_chances_are_refused_by_name() {
+        let dir = std::env::temp_dir().join(format!("democap-confidence-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let pred = Predictions {
+            joints: Some(vec![[Vec3::ZERO; JOINT_COUNT]; 2]),
+            joint_confidence: Some(vec![[0.25; JOINT_COUNT], [1.0; JOINT_COUNT]]),
+            ..Predictions::default()
+        };
+        pred.save(&dir).unwrap();
+        let back = Predictions::load(&dir).unwrap();
+        assert_eq!(back.joint_confidence, pred.joint_confidence);
+        assert_eq!(back.marker_confidence, None);
+        let put = |shape: &[usize], data: &[f32]| {
+            std::fs::write(
+                dir.join(PRED_JOINT_CONFIDENCE),
+                npy::encode_f32(shape, data).unwrap(),
+            )
+            .unwrap();
+            Predictions::load(&dir).unwrap_err()
+        };
+        let e = put(&[2, JOINT_COUNT], &[1.5; 2 * JOINT_COUNT]);
+        assert!(
+            e.contains(PRED_JOINT_CONFIDENCE) && e.contains("outside 0..1"),
+            "{e}"
+        );
+        let e = put(&[2, 3], &[0.5; 6]);
+        assert!(e.contains("expected [n, 19]"), "{e}");
+        let e = put(&[3, JOINT_COUNT], &[0.5; 3 * JOINT_COUNT]);
+        assert!(
+            e.contains("covers 3 samples") && e.contains("covers 2"),
+            "{e}"
+        );
+        // Marker confidences without markers.
+        std::fs::remove_file(dir.join(PRED_JOINT_CONFIDENCE)).unwrap();
+        std::fs::write(
+            dir.join(PRED_MARKER_CONFIDENCE),
+            npy::encode_f32(&[2, MARKER_COUNT], &[0.5; 2 * MARKER_COUNT]).unwrap(),
+        )
+        .unwrap();
+        let e = Predictions::load(&dir).unwrap_err();
+        assert!(
+            e.contains(PRED_MARKER_CONFIDENCE) && e.contains("absent"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

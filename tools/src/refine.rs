@@ -7,7 +7,9 @@ use std::path::Path;
 
 use democap_core::body::{JOINT_COUNT, MARKER_COUNT};
 use democap_core::fuse::CloudPoint;
-use democap_core::refine::{MAX_CAMERAS, RefineConfig, Refiner};
+use democap_core::refine::{
+    JOINT_EVIDENCE_CELLS, MARKER_EVIDENCE_CELLS, MAX_CAMERAS, RefineConfig, RefineStats, Refiner,
+};
 use democap_sim::RigConfig;
 use glam::Vec3;
 
@@ -105,6 +107,8 @@ pub fn refine_predictions(
 }
 
 /// [`refine_predictions`] with each clip's subject calibration starting as `start` says.
+/// The refined predictions carry the refinement's confidences (`Refiner::joint_confidence`
+/// and `marker_confidence`), as the box sends them.
 pub fn refine_predictions_from(
     split: &DatasetTruth,
     pred: &Predictions,
@@ -113,6 +117,62 @@ pub fn refine_predictions_from(
     config: RefineConfig,
     start: SubjectStart,
 ) -> Result<(Predictions, RefineTotals), String> {
+    let mut totals = RefineTotals {
+        samples: split.len(),
+        ..RefineTotals::default()
+    };
+    let n = split.len();
+    let (mut markers, mut joints) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let (mut marker_confidence, mut joint_confidence) =
+        (Vec::with_capacity(n), Vec::with_capacity(n));
+    refine_each(split, pred, dropped, centres, config, start, |_, r, s| {
+        totals.tracked += u64::from(s.stats.tracked);
+        totals.ray_tracked += u64::from(s.stats.ray_tracked);
+        totals.segments += u64::from(s.stats.segments);
+        totals.segments_matched += u64::from(s.stats.segments_matched);
+        totals.segments_with_rays += u64::from(s.stats.segments_with_rays);
+        totals.segment_dropped += u64::from(s.stats.segment_dropped);
+        totals.subject_taught += u64::from(s.stats.subject_taught);
+        totals.triangulated += u64::from(s.stats.triangulated);
+        totals.single_camera += u64::from(s.stats.single_camera);
+        totals.labelled += u64::from(s.stats.labelled);
+        totals.overflowed += u64::from(s.stats.overflowed);
+        markers.push(s.markers);
+        joints.push(s.joints);
+        marker_confidence.push(std::array::from_fn(|i| r.marker_confidence(i)));
+        joint_confidence.push(std::array::from_fn(|j| r.joint_confidence(j)));
+    })?;
+    Ok((
+        Predictions {
+            markers: Some(markers),
+            joints: Some(joints),
+            marker_confidence: Some(marker_confidence),
+            joint_confidence: Some(joint_confidence),
+        },
+        totals,
+    ))
+}
+
+/// One refined sample.
+#[derive(Clone, Copy, Debug)]
+pub struct RefinedSample {
+    pub markers: [Vec3; MARKER_COUNT],
+    pub joints: [Vec3; JOINT_COUNT],
+    pub stats: RefineStats,
+}
+
+/// Refines every sample of a split in order, as the box would (tracking within a clip's
+/// consecutive samples, the subject calibration afresh with each clip), and hands each to
+/// `visit` with its index and the refiner (which holds what it did: labels, evidence).
+pub fn refine_each(
+    split: &DatasetTruth,
+    pred: &Predictions,
+    dropped: Option<&[u8]>,
+    centres: &[Option<Vec3>; MAX_CAMERAS],
+    config: RefineConfig,
+    start: SubjectStart,
+    mut visit: impl FnMut(usize, &Refiner, RefinedSample),
+) -> Result<(), String> {
     config.validate().map_err(|e| e.to_string())?;
     let (Some(markers), Some(joints)) = (&pred.markers, &pred.joints) else {
         return Err(
@@ -128,12 +188,6 @@ pub fn refine_predictions_from(
         ));
     }
     let mut refiner = Box::new(Refiner::new(config));
-    let mut totals = RefineTotals {
-        samples: split.len(),
-        ..RefineTotals::default()
-    };
-    let mut out_m = Vec::with_capacity(split.len());
-    let mut out_j = Vec::with_capacity(split.len());
     let mut cloud = Vec::new();
     // Sample `i` refined; its markers, joints and what the refinement did.
     let mut refine_sample = |refiner: &mut Refiner, i: usize| {
@@ -158,8 +212,12 @@ pub fn refine_predictions_from(
         let follows = i > 0
             && split.clip[i] == split.clip[i - 1]
             && split.sample_index[i] == split.sample_index[i - 1] + 1;
-        let s = refiner.refine(&cloud, centres, &mut m, &mut j, follows);
-        (m, j, s)
+        let stats = refiner.refine(&cloud, centres, &mut m, &mut j, follows);
+        RefinedSample {
+            markers: m,
+            joints: j,
+            stats,
+        }
     };
     for i in 0..split.len() {
         // A clip is one subject's take: what the fits learnt of a subject starts afresh
@@ -175,28 +233,161 @@ pub fn refine_predictions_from(
                 }
             }
         }
-        let (m, j, s) = refine_sample(&mut refiner, i);
-        totals.tracked += u64::from(s.tracked);
-        totals.ray_tracked += u64::from(s.ray_tracked);
-        totals.segments += u64::from(s.segments);
-        totals.segments_matched += u64::from(s.segments_matched);
-        totals.segments_with_rays += u64::from(s.segments_with_rays);
-        totals.segment_dropped += u64::from(s.segment_dropped);
-        totals.subject_taught += u64::from(s.subject_taught);
-        totals.triangulated += u64::from(s.triangulated);
-        totals.single_camera += u64::from(s.single_camera);
-        totals.labelled += u64::from(s.labelled);
-        totals.overflowed += u64::from(s.overflowed);
-        out_m.push(m);
-        out_j.push(j);
+        let s = refine_sample(&mut refiner, i);
+        visit(i, &refiner, s);
     }
-    Ok((
-        Predictions {
-            markers: Some(out_m),
-            joints: Some(out_j),
+    Ok(())
+}
+
+/// The refinement's confidence tables (`democap_core::refine::{JOINT_CONFIDENCE,
+/// MARKER_CONFIDENCE}`) counted on a split's refined predictions: per joint or marker and
+/// evidence cell, how many there were and how many of them ended within 50 mm of the truth.
+#[derive(Clone, Debug)]
+pub struct ConfidenceTables {
+    pub samples: usize,
+    pub joint_counts: Vec<[(u64, u64); JOINT_EVIDENCE_CELLS]>,
+    pub marker_counts: Vec<[(u64, u64); MARKER_EVIDENCE_CELLS]>,
+}
+
+/// Counts of a cell pooled with this many pseudo-counts of the cell's rate over every joint
+/// (or marker), so a rare cell of one joint leans on the others'.
+pub const CONFIDENCE_PRIOR_COUNTS: f64 = 20.0;
+
+/// The distance within which a joint or marker counts as right, mm (PCK3D@50).
+pub const CONFIDENCE_RADIUS_MM: f32 = 50.0;
+
+impl ConfidenceTables {
+    /// The tables' rates, 0..255: each cell's hits over its count, pooled with the rate of
+    /// that cell over all rows ([`CONFIDENCE_PRIOR_COUNTS`]), itself pooled with the rate of
+    /// every cell of the rows.
+    pub fn rates<const C: usize>(counts: &[[(u64, u64); C]]) -> Vec<[u8; C]> {
+        let (all_n, all_h) = counts
+            .iter()
+            .flatten()
+            .fold((0u64, 0u64), |(n, h), c| (n + c.0, h + c.1));
+        let overall = if all_n == 0 {
+            0.0
+        } else {
+            all_h as f64 / all_n as f64
+        };
+        let a = CONFIDENCE_PRIOR_COUNTS;
+        let pooled: [f64; C] = std::array::from_fn(|k| {
+            let (n, h) = counts
+                .iter()
+                .fold((0u64, 0u64), |(n, h), row| (n + row[k].0, h + row[k].1));
+            (h as f64 + a * overall) / (n as f64 + a)
+        });
+        counts
+            .iter()
+            .map(|row| {
+                std::array::from_fn(|k| {
+                    let (n, h) = row[k];
+                    let p = (h as f64 + a * pooled[k]) / (n as f64 + a);
+                    (p * 255.0).round().clamp(0.0, 255.0) as u8
+                })
+            })
+            .collect()
+    }
+}
+
+/// Counts [`ConfidenceTables`] on `split`'s predictions refined with `config`.
+pub fn confidence_tables(
+    split: &DatasetTruth,
+    pred: &Predictions,
+    dropped: Option<&[u8]>,
+    centres: &[Option<Vec3>; MAX_CAMERAS],
+    config: RefineConfig,
+) -> Result<ConfidenceTables, String> {
+    if split.is_empty() {
+        return Err(format!("the {} split has no samples to count", split.split));
+    }
+    let mut t = ConfidenceTables {
+        samples: split.len(),
+        joint_counts: vec![[(0, 0); JOINT_EVIDENCE_CELLS]; JOINT_COUNT],
+        marker_counts: vec![[(0, 0); MARKER_EVIDENCE_CELLS]; MARKER_COUNT],
+    };
+    let count = |c: &mut (u64, u64), truth: Vec3, at: Vec3| {
+        if truth.is_finite() && at.is_finite() {
+            c.0 += 1;
+            c.1 += u64::from(truth.distance(at) < CONFIDENCE_RADIUS_MM);
+        }
+    };
+    refine_each(
+        split,
+        pred,
+        dropped,
+        centres,
+        config,
+        SubjectStart::Fresh,
+        |i, r, s| {
+            for j in 0..JOINT_COUNT {
+                count(
+                    &mut t.joint_counts[j][r.joint_evidence(j)],
+                    split.joints[i][j],
+                    s.joints[j],
+                );
+            }
+            for k in 0..MARKER_COUNT {
+                count(
+                    &mut t.marker_counts[k][r.marker_evidence(k)],
+                    split.markers[i][k],
+                    s.markers[k],
+                );
+            }
         },
-        totals,
-    ))
+    )?;
+    Ok(t)
+}
+
+/// The Rust source of `firmware/core/src/refine/confidence.rs` for `t`; `how` is the command
+/// that made it.
+pub fn confidence_source(t: &ConfidenceTables, how: &str) -> String {
+    let rows = |rates: Vec<Vec<u8>>| -> String {
+        rates
+            .iter()
+            .map(|r| {
+                let cells: Vec<String> = r.iter().map(|c| format!("{c:3}")).collect();
+                format!("    [{}],\n", cells.join(", "))
+            })
+            .collect()
+    };
+    let joints = ConfidenceTables::rates(&t.joint_counts)
+        .into_iter()
+        .map(|r| r.to_vec())
+        .collect();
+    let markers = ConfidenceTables::rates(&t.marker_counts)
+        .into_iter()
+        .map(|r| r.to_vec())
+        .collect();
+    let (n_j, n_m) = (
+        t.joint_counts.iter().flatten().map(|c| c.0).sum::<u64>(),
+        t.marker_counts.iter().flatten().map(|c| c.0).sum::<u64>(),
+    );
+    format!(
+        "//! The refinement's confidence tables (step 13): generated, do not edit. Made by\n\
+         //! `{how}`\n\
+         //! (`democap_tools::refine::confidence_tables`, {} samples: {n_j} joints and {n_m}\n\
+         //! markers), with the refinement's default settings. Each entry is how often a joint\n\
+         //! or marker in that evidence cell ended within 50 mm of the truth, times 255, pooled\n\
+         //! with the cell's rate over every joint or marker ({} counts).\n\
+         \n\
+         use super::{{JOINT_EVIDENCE_CELLS, MARKER_EVIDENCE_CELLS}};\n\
+         use crate::body::{{JOINT_COUNT, MARKER_COUNT}};\n\
+         \n\
+         /// `JOINT_CONFIDENCE[joint][cell]`: the chance a joint in that evidence cell is within\n\
+         /// 50 mm, 0..255 ([`super::JOINT_EVIDENCE_CELLS`]).\n\
+         #[rustfmt::skip]\n\
+         pub const JOINT_CONFIDENCE: [[u8; JOINT_EVIDENCE_CELLS]; JOINT_COUNT] = [\n{}];\n\
+         \n\
+         /// `MARKER_CONFIDENCE[marker][cell]`: the chance a marker in that evidence cell is\n\
+         /// within 50 mm, 0..255 ([`super::MARKER_EVIDENCE_CELLS`]).\n\
+         #[rustfmt::skip]\n\
+         pub const MARKER_CONFIDENCE: [[u8; MARKER_EVIDENCE_CELLS]; MARKER_COUNT] = [\n{}];\n",
+        t.samples,
+        CONFIDENCE_PRIOR_COUNTS,
+        rows(joints),
+        rows(markers)
+    )
 }
 
 /// The refinement's tables (`democap_core::refine::{VISIBILITY, MARKER_MARKER_MM,

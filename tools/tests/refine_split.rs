@@ -8,11 +8,13 @@ use std::path::{Path, PathBuf};
 
 use democap_core::body::{JOINT_COUNT, MARKER_COUNT};
 use democap_core::refine::RefineConfig;
+use democap_core::refine::{MARKER_EVIDENCE_CELLS, Placement};
 use democap_sim::RigConfig;
 use democap_tools::dataset::{DatasetOptions, Split, generate};
 use democap_tools::eval::{DatasetTruth, Predictions, evaluate};
 use democap_tools::refine::{
-    DROPPED_CAMERAS, SubjectStart, camera_centres, dropped_cameras, refine_predictions,
+    CONFIDENCE_PRIOR_COUNTS, CONFIDENCE_RADIUS_MM, ConfidenceTables, DROPPED_CAMERAS, SubjectStart,
+    camera_centres, confidence_source, confidence_tables, dropped_cameras, refine_predictions,
     refine_predictions_from, refine_tables, tables_source,
 };
 use glam::Vec3;
@@ -66,6 +68,7 @@ fn off_by_centimetres(truth: &DatasetTruth) -> Predictions {
                 .map(|(i, j)| std::array::from_fn(|k| j[k] + shift(i) + wobble(i, k + 60)))
                 .collect(),
         ),
+        ..Predictions::default()
     }
 }
 
@@ -281,6 +284,112 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
             && source.contains("pub const JOINT_MARKER_MM")
             && source.contains("pub const SEGMENT_JOINTS")
     );
+
+    // The confidence tables counted on this split's refined predictions: every joint and
+    // every marker with a truth once per sample, its hits the refined ones within 50 mm.
+    let conf = confidence_tables(&truth, &pred, None, &centres, RefineConfig::default()).unwrap();
+    assert_eq!(conf.samples, truth.len());
+    let sum = |c: &[(u64, u64)]| c.iter().fold((0, 0), |(n, h), x| (n + x.0, h + x.1));
+    let (nj, hj) = sum(&conf.joint_counts.concat());
+    assert_eq!(nj, (truth.len() * JOINT_COUNT) as u64);
+    let within = |t: &[Vec3], p: &[Vec3]| {
+        t.iter()
+            .zip(p)
+            .filter(|(t, p)| t.is_finite() && t.distance(**p) < CONFIDENCE_RADIUS_MM)
+            .count() as u64
+    };
+    let refined_joints = refined.joints.as_ref().unwrap();
+    let expected_hits: u64 = truth
+        .joints
+        .iter()
+        .zip(refined_joints)
+        .map(|(t, p)| within(t, p))
+        .sum();
+    assert_eq!(hj, expected_hits);
+    let (nm, _) = sum(&conf.marker_counts.concat());
+    let finite_markers = truth
+        .markers
+        .iter()
+        .flatten()
+        .filter(|m| m.is_finite())
+        .count();
+    assert_eq!(nm, finite_markers as u64);
+    // Markers on two cameras' points end within 50 mm more often than the ones guessed.
+    let rate_of = |placement: Placement| {
+        let (n, h) = conf
+            .marker_counts
+            .iter()
+            .flat_map(|row| row.iter().enumerate())
+            .filter(|(cell, _)| Placement::of_cell(*cell) == placement)
+            .fold((0u64, 0u64), |(n, h), (_, c)| (n + c.0, h + c.1));
+        assert!(n > 0, "no {placement:?} marker");
+        h as f64 / n as f64
+    };
+    let (two, guessed) = (rate_of(Placement::TwoCameras), rate_of(Placement::Guessed));
+    eprintln!(
+        "within 50 mm: {two:.3} of the markers on two cameras' points, {guessed:.3} of the guessed"
+    );
+    assert!(two > guessed + 0.1, "{two:.3} against {guessed:.3}");
+    // A cell never seen takes its rate over the other rows.
+    let mut counts = vec![[(0u64, 0u64); MARKER_EVIDENCE_CELLS]; 2];
+    counts[0][5] = (80, 60);
+    counts[1][0] = (100, 10);
+    let rates = ConfidenceTables::rates(&counts);
+    let overall = 70.0 / 180.0;
+    let pooled5 = (60.0 + CONFIDENCE_PRIOR_COUNTS * overall) / (80.0 + CONFIDENCE_PRIOR_COUNTS);
+    let own5 = (60.0 + CONFIDENCE_PRIOR_COUNTS * pooled5) / (80.0 + CONFIDENCE_PRIOR_COUNTS);
+    assert_eq!(rates[0][5], (own5 * 255.0).round() as u8);
+    assert_eq!(rates[1][5], (pooled5 * 255.0).round() as u8);
+    assert_eq!(rates[1][7], (overall * 255.0).round() as u8);
+    let source = confidence_source(&conf, "test");
+    assert!(
+        source.contains("pub const JOINT_CONFIDENCE")
+            && source.contains("pub const MARKER_CONFIDENCE")
+    );
+    // The refined predictions carry the shipped tables' confidences, and the score says
+    // how well they came true.
+    let scored = evaluate("refined", &truth, &refined).unwrap();
+    let jc = scored.joint_confidence.unwrap();
+    assert_eq!(jc.keypoints, truth.len() * 17);
+    let mc = scored.marker_confidence.unwrap();
+    eprintln!(
+        "confidence: joints {:.3} mean for {:.3} within 50 mm (skill {:.3}), markers {:.3} for {:.3} (skill {:.3})",
+        jc.mean_confidence,
+        jc.within_50mm,
+        jc.brier_skill,
+        mc.mean_confidence,
+        mc.within_50mm,
+        mc.brier_skill
+    );
+    // They rank: the markers that ended on their points (within 3 mm) are more confident
+    // than the ones that ended more than 50 mm off. (Calibration itself is measured on the
+    // real model's val and test predictions, model/README.md.)
+    let (mut near, mut far) = ((0.0f64, 0usize), (0.0f64, 0usize));
+    for ((t, p), c) in truth
+        .markers
+        .iter()
+        .zip(refined.markers.as_ref().unwrap())
+        .zip(refined.marker_confidence.as_ref().unwrap())
+    {
+        for k in 0..MARKER_COUNT {
+            let e = t[k].distance(p[k]);
+            let slot = if e < 3.0 {
+                &mut near
+            } else if e > 50.0 {
+                &mut far
+            } else {
+                continue;
+            };
+            slot.0 += f64::from(c[k]);
+            slot.1 += 1;
+        }
+    }
+    assert!(near.1 > 0 && far.1 > 0, "{near:?} {far:?}");
+    let (near, far) = (near.0 / near.1 as f64, far.0 / far.1 as f64);
+    assert!(
+        near > far + 0.05,
+        "confidence {near:.3} on their points, {far:.3} beyond 50 mm"
+    );
     let _ = std::fs::remove_dir_all(&out);
 }
 
@@ -293,6 +402,7 @@ fn what_refine_cannot_use_is_refused_by_name() {
     let pose_only = Predictions {
         markers: None,
         joints: Some(vec![[Vec3::ZERO; JOINT_COUNT]; truth.len()]),
+        ..Predictions::default()
     };
     let e = refine_predictions(&truth, &pose_only, None, &centres, RefineConfig::default())
         .unwrap_err();
@@ -301,6 +411,7 @@ fn what_refine_cannot_use_is_refused_by_name() {
     let short = Predictions {
         markers: Some(vec![[Vec3::ZERO; MARKER_COUNT]; 3]),
         joints: Some(vec![[Vec3::ZERO; JOINT_COUNT]; 3]),
+        ..Predictions::default()
     };
     let e =
         refine_predictions(&truth, &short, None, &centres, RefineConfig::default()).unwrap_err();

@@ -123,6 +123,12 @@ pub struct Status {
     /// segments it fitted to measured markers (0 without the model or with `--no-refine`).
     pub measured_markers_per_set: f64,
     pub segments_per_set: f64,
+    /// The last status interval's mean joint confidence (the mean chance a joint is within
+    /// 50 mm, from what the refinement measured of it); `null` when nothing was refined.
+    pub joint_confidence: Option<f64>,
+    /// What that says of how well the cameras cover the performer: "good", "partial",
+    /// "poor" or "unknown" (`democap_core::health::Coverage`).
+    pub coverage: String,
     /// The subject calibration; `null` when no refinement runs.
     pub subject: Option<SubjectStatus>,
     pub model_failures: u64,

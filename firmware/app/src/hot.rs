@@ -204,6 +204,9 @@ pub struct Solver {
     pub refiner: Option<Box<Refiner>>,
     /// What the last refinement did.
     pub last_refine: RefineStats,
+    /// The mean of the last solved set's joint confidences, 0..1 (with the refinement: the
+    /// mean chance a joint is within 50 mm; without it, the network's heatmap peaks).
+    pub last_joint_confidence: f32,
     /// The sequence number of the last frame set refined.
     last_refined: Option<u32>,
     calls: u64,
@@ -221,6 +224,7 @@ impl Solver {
             fail_every: None,
             refiner: None,
             last_refine: RefineStats::default(),
+            last_joint_confidence: 0.0,
             last_refined: None,
             calls: 0,
             keypoints: [[0.0; 3]; KEYPOINT_COUNT],
@@ -231,7 +235,9 @@ impl Solver {
     }
 
     /// Runs the model on the job's views and fills the job's frame with labelled markers and
-    /// joints (world mm, orientations, confidences 0..255).
+    /// joints (world mm, orientations, confidences 0..255: with the refinement, the chance
+    /// each is within 50 mm of where it is sent, from what placed it (`Refiner::
+    /// joint_confidence`); without it, the network's heatmap peak).
     pub fn solve(&mut self, job: &mut Job) -> Result<(), ModelError> {
         self.calls += 1;
         if self
@@ -275,7 +281,16 @@ impl Solver {
                 follows,
             );
             self.last_refined = Some(job.sequence);
+            for (i, c) in self.confidence.iter_mut().enumerate() {
+                *c = if i < MARKER_COUNT {
+                    r.marker_confidence(i)
+                } else {
+                    r.joint_confidence(i - MARKER_COUNT)
+                };
+            }
         }
+        self.last_joint_confidence =
+            self.confidence[MARKER_COUNT..].iter().sum::<f32>() / JOINT_COUNT as f32;
         let q = skeleton_joint_orientations(&self.joints);
         let frame = &mut job.frame;
         frame.markers.clear();

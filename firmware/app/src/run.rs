@@ -44,7 +44,7 @@ use crate::output::{OutputSwap, PoseSender, Recorder, encode_frame};
 use crate::{AppError, RunArgs};
 use democap_board::profile::BoardProfile;
 use democap_board::systemd::Notifier;
-use democap_core::health::IntervalCounts;
+use democap_core::health::{Coverage, IntervalCounts};
 use democap_core::wire::{FLAG_NOT_SOLVED, FLAG_UNCALIBRATED};
 use democap_model::PoseModel;
 use std::sync::Mutex;
@@ -263,6 +263,9 @@ struct EmitStats {
     fitted_segments: u64,
     /// Segment fits that taught the subject calibration, summed over the solved sets.
     subject_taught: u64,
+    /// The solved sets the refinement judged, and their mean joint confidences summed.
+    judged_sets: u64,
+    joint_confidence_sum: f64,
     /// Allocations inside one model call: fewest and most seen (with the counting allocator).
     model_allocations_min: u64,
     model_allocations_max: u64,
@@ -296,6 +299,8 @@ impl Default for EmitStats {
             single_camera_markers: 0,
             fitted_segments: 0,
             subject_taught: 0,
+            judged_sets: 0,
+            joint_confidence_sum: 0.0,
             model_allocations_min: u64::MAX,
             model_allocations_max: 0,
             pool_allocations_min: u64::MAX,
@@ -347,6 +352,9 @@ pub struct RunReport {
     /// Mean number of body segments per solved set the refinement fitted to measured
     /// markers (0 with `--no-refine`).
     pub segments_per_set: f64,
+    /// The mean joint confidence of the refined sets (the mean chance a joint is within
+    /// 50 mm, `democap_core::refine::Refiner::joint_confidence`); NaN with `--no-refine`.
+    pub mean_joint_confidence: f64,
     /// System allocations per model call after warm-up (min, max): zero with the pool.
     pub model_allocations_per_call: (u64, u64),
     /// Allocations per model call served by the model pool after warm-up (min, max).
@@ -822,6 +830,10 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
                 st.single_camera_markers += u64::from(solver.last_refine.labelled_single_camera);
                 st.fitted_segments += u64::from(solver.last_refine.segments);
                 st.subject_taught += u64::from(solver.last_refine.subject_taught);
+                if solver.refiner.is_some() {
+                    st.judged_sets += 1;
+                    st.joint_confidence_sum += f64::from(solver.last_joint_confidence);
+                }
                 if errors.0.is_finite() && errors.1.is_finite() {
                     st.marker_error_mm_sum += errors.0 as f64;
                     st.joint_error_mm_sum += errors.1 as f64;
@@ -851,6 +863,23 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
     }
     set_role(Role::Other);
     emitter
+}
+
+/// The line said when the coverage of the performer changes (`Coverage`), with the
+/// interval's mean joint confidence.
+fn coverage_line(coverage: Coverage, mean_joint_confidence: f32) -> String {
+    let pct = 100.0 * mean_joint_confidence;
+    match coverage {
+        Coverage::Good => {
+            format!("the performer is well covered (mean joint confidence {pct:.0} %)")
+        }
+        Coverage::Partial => format!(
+            "the performer is partly covered (mean joint confidence {pct:.0} %): near the edge of the capture volume or partly hidden from the cameras; the unseen limbs are the model's guess"
+        ),
+        Coverage::Poor | Coverage::Unknown => format!(
+            "the performer is poorly covered (mean joint confidence {pct:.0} %): outside the volume the cameras see well, or hidden from them; move towards the centre"
+        ),
+    }
 }
 
 /// Loads the configured model. `frame_rate_hz` sets the budget one run is held to at load
@@ -1486,6 +1515,10 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     };
     let (mut reloads, mut reloads_refused, mut last_reload) = (0u64, 0u64, String::new());
     let (mut solved_at_status, mut failures_at_status) = (0u64, 0u64);
+    // The refinement's judged sets and summed joint confidences at the last status, and
+    // the coverage it said last.
+    let (mut judged_at_status, mut confidence_at_status) = (0u64, 0.0f64);
+    let mut coverage_said = Coverage::Unknown;
     let mut pipe = Box::new(CloudPipeline::new(PipelineConfig::default(), rig.volume));
     let clock = MonotonicClock;
     let start = clock.now_nanos();
@@ -1797,13 +1830,27 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 );
                 let dropped = handoff.counters.dropped_oldest.load(Ordering::Relaxed);
                 let emitted_now = st.emitted - last_emitted;
+                // This interval's mean joint confidence and what it says of the coverage.
+                let judged = st.judged_sets - judged_at_status;
+                let joint_confidence = (judged > 0).then(|| {
+                    ((st.joint_confidence_sum - confidence_at_status) / judged as f64) as f32
+                });
+                (judged_at_status, confidence_at_status) =
+                    (st.judged_sets, st.joint_confidence_sum);
+                let coverage = Coverage::of(joint_confidence);
+                if coverage != coverage_said && coverage != Coverage::Unknown {
+                    health.say(coverage_line(coverage, joint_confidence.unwrap_or(0.0)));
+                    coverage_said = coverage;
+                }
                 let model_line = if solve_thread.is_some() {
                     format!(
-                        " processing p50={proc_p50:.2}ms p99={proc_p99:.2}ms out={:.1}/s model={:.2}ms measured={:.1} segments={:.1} err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
+                        " processing p50={proc_p50:.2}ms p99={proc_p99:.2}ms out={:.1}/s model={:.2}ms measured={:.1} segments={:.1} confidence={} coverage={} err_markers={:.1}mm err_joints={:.1}mm not_solved={} drops={}",
                         emitted_now as f64 / span,
                         st.per_solved(st.model_nanos) / 1e6,
                         st.per_solved(st.measured_markers),
                         st.per_solved(st.fitted_segments),
+                        joint_confidence.map_or("-".into(), |c| format!("{:.0}%", 100.0 * c)),
+                        coverage.as_str(),
                         st.marker_error_mm_sum / st.error_frames.max(1) as f64,
                         st.joint_error_mm_sum / st.error_frames.max(1) as f64,
                         st.not_solved,
@@ -1927,6 +1974,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                     not_solved_frames: st.not_solved,
                     measured_markers_per_set: st.per_solved(st.measured_markers),
                     segments_per_set: st.per_solved(st.fitted_segments),
+                    joint_confidence: joint_confidence.map(f64::from),
+                    coverage: coverage.as_str().into(),
                     subject: shared.subject.lock().ok().and_then(|g| {
                         g.as_ref().map(|s| {
                             SubjectStatus::of(s, st.per_solved(st.subject_taught), &shared)
@@ -1992,6 +2041,11 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 measured_markers_per_set: st.per_solved(st.measured_markers),
                 single_camera_markers_per_set: st.per_solved(st.single_camera_markers),
                 segments_per_set: st.per_solved(st.fitted_segments),
+                mean_joint_confidence: if st.judged_sets == 0 {
+                    f64::NAN
+                } else {
+                    st.joint_confidence_sum / st.judged_sets as f64
+                },
                 model_allocations_per_call: (
                     if st.model_allocations_min == u64::MAX {
                         0

@@ -101,6 +101,13 @@ fn status_recording_errors_and_discovery() {
     // runs; tests/tests/refine_in_loop.rs counts them with the model).
     assert_eq!(status["measured_markers_per_set"], 0.0, "{status}");
     assert_eq!(status["segments_per_set"], 0.0, "{status}");
+    // Nor a judgement of how well the cameras cover the performer.
+    assert_eq!(
+        status["joint_confidence"],
+        serde_json::Value::Null,
+        "{status}"
+    );
+    assert_eq!(status["coverage"], "unknown", "{status}");
     let sync = status["sync"].as_str().unwrap();
     assert!(
         sync.contains("camera 0: ") && sync.contains("ppm"),

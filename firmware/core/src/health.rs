@@ -135,9 +135,72 @@ pub fn led_on(health: Health, millis: u64) -> bool {
     }
 }
 
+/// How well the cameras measured the performer over a status interval, from the mean of
+/// the joint confidences the refinement gave (each the chance that joint is within 50 mm,
+/// `refine::Refiner::joint_confidence`). Not the box's health: a performer near the edge of
+/// the capture volume, or turned so half the body is hidden, is measured worse by the same
+/// working box.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Coverage {
+    /// Nothing refined in the interval (no model, no refinement, or no solved set).
+    Unknown,
+    /// The mean joint confidence is at least [`COVERAGE_GOOD`].
+    Good,
+    /// Between [`COVERAGE_POOR`] and [`COVERAGE_GOOD`].
+    Partial,
+    /// Below [`COVERAGE_POOR`].
+    Poor,
+}
+
+/// The interval's mean joint confidence at or above which the performer is well covered.
+pub const COVERAGE_GOOD: f32 = 0.85;
+/// Below this the performer is poorly covered.
+pub const COVERAGE_POOR: f32 = 0.65;
+
+impl Coverage {
+    /// The coverage of an interval's mean joint confidence (`None`: nothing refined).
+    pub fn of(mean_joint_confidence: Option<f32>) -> Self {
+        match mean_joint_confidence {
+            None => Self::Unknown,
+            Some(c) if !c.is_finite() => Self::Unknown,
+            Some(c) if c >= COVERAGE_GOOD => Self::Good,
+            Some(c) if c >= COVERAGE_POOR => Self::Partial,
+            Some(_) => Self::Poor,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Unknown => "unknown",
+            Self::Good => "good",
+            Self::Partial => "partial",
+            Self::Poor => "poor",
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn coverage_follows_the_mean_joint_confidence() {
+        let of = |c: Option<f32>| Coverage::of(c).as_str();
+        assert_eq!(
+            [
+                None,
+                Some(f32::NAN),
+                Some(0.95),
+                Some(COVERAGE_GOOD),
+                Some(0.7),
+                Some(0.3)
+            ]
+            .map(of),
+            ["unknown", "unknown", "good", "good", "partial", "poor"]
+        );
+        assert_eq!(Coverage::of(Some(COVERAGE_POOR)), Coverage::Partial);
+        assert_eq!(Coverage::of(Some(COVERAGE_POOR - 0.01)), Coverage::Poor);
+    }
 
     fn healthy() -> IntervalCounts {
         IntervalCounts {

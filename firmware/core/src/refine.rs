@@ -98,8 +98,10 @@ use crate::body::{JOINT_COUNT, MARKER_COUNT, joint};
 use crate::fuse::CloudPoint;
 use crate::math::{exp, sqrt};
 
+mod confidence;
 mod segment;
 mod tables;
+pub use confidence::{JOINT_CONFIDENCE, MARKER_CONFIDENCE};
 pub use segment::{SegmentJoint, Similarity, fit_similarity};
 pub use tables::{
     JOINT_MARKER_MM, MARKER_MARKER_MM, MARKER_SEGMENT, MARKER_TEMPLATE_MM, SEGMENT_JOINTS,
@@ -511,6 +513,9 @@ pub struct Refiner {
     subject_fits: [u16; MARKER_COUNT],
     /// Per [`LIMB_JOINTS`] entry: its filter (step 12).
     limbs: [LimbTrack; LIMB_JOINTS.len()],
+    /// Per joint and per marker: its evidence cell after the last call (step 13).
+    joint_cell: [u8; JOINT_COUNT],
+    marker_cell: [u8; MARKER_COUNT],
 }
 
 /// The joints the limb filter (step 12) smooths, each with the joint its limb hangs from
@@ -528,6 +533,63 @@ pub const LIMB_JOINTS: [(usize, usize); 10] = [
     (joint::LEFT_FOOT, joint::LEFT_UP_LEG),
     (joint::LEFT_TOE_BASE, joint::LEFT_UP_LEG),
 ];
+
+/// Step 13's weight bins: the summed field weights (Gaussians of `field_scale_mm` on the
+/// body's distances) of the labelled markers near a joint or a marker, at these edges.
+pub const EVIDENCE_WEIGHT_EDGES: [f32; 6] = [0.05, 0.25, 0.5, 1.0, 1.5, 2.5];
+/// Weight bins: one more than the edges.
+pub const EVIDENCE_WEIGHT_BINS: usize = EVIDENCE_WEIGHT_EDGES.len() + 1;
+/// Step 13's frame bins: the markers labelled in the whole frame set, at these edges (how
+/// much of the body the cameras measured at all).
+pub const EVIDENCE_LABELLED_EDGES: [u16; 3] = [10, 20, 30];
+/// Frame bins: one more than the edges.
+pub const EVIDENCE_FRAME_BINS: usize = EVIDENCE_LABELLED_EDGES.len() + 1;
+/// A joint's evidence cells within a frame bin: the segment fits that placed it (none, one,
+/// two or more) by weight bin.
+const JOINT_CELLS_PER_FRAME_BIN: usize = 3 * EVIDENCE_WEIGHT_BINS;
+/// A marker's within a frame bin: its [`Placement`] by weight bin.
+const MARKER_CELLS_PER_FRAME_BIN: usize = 4 * EVIDENCE_WEIGHT_BINS;
+/// A joint's evidence cells, `(frame bin * 3 + fits) * EVIDENCE_WEIGHT_BINS + weight bin`.
+pub const JOINT_EVIDENCE_CELLS: usize = EVIDENCE_FRAME_BINS * JOINT_CELLS_PER_FRAME_BIN;
+/// A marker's evidence cells,
+/// `(frame bin * 4 + placement as usize) * EVIDENCE_WEIGHT_BINS + weight bin`.
+pub const MARKER_EVIDENCE_CELLS: usize = EVIDENCE_FRAME_BINS * MARKER_CELLS_PER_FRAME_BIN;
+/// The cells of a joint and a marker nothing measured.
+const UNSEEN_JOINT_CELL: u8 = 0;
+const UNSEEN_MARKER_CELL: u8 = (Placement::Guessed as usize * EVIDENCE_WEIGHT_BINS) as u8;
+
+/// How the last refinement placed a marker (step 13).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Placement {
+    /// On the meeting point of two cameras' rays.
+    TwoCameras = 0,
+    /// On one camera's ray: a near single-camera point, or ray tracking.
+    OneCamera = 1,
+    /// Not measured; its segment's fit placed it.
+    SegmentFit = 2,
+    /// Not measured; the model and the field of the labelled markers' moves placed it.
+    Guessed = 3,
+}
+
+impl Placement {
+    /// The placement of a marker evidence cell.
+    pub fn of_cell(cell: usize) -> Self {
+        match (cell % MARKER_CELLS_PER_FRAME_BIN) / EVIDENCE_WEIGHT_BINS {
+            0 => Self::TwoCameras,
+            1 => Self::OneCamera,
+            2 => Self::SegmentFit,
+            _ => Self::Guessed,
+        }
+    }
+}
+
+/// The weight bin of a summed field weight ([`EVIDENCE_WEIGHT_EDGES`]).
+pub fn evidence_weight_bin(weight: f32) -> usize {
+    EVIDENCE_WEIGHT_EDGES
+        .iter()
+        .take_while(|e| weight >= **e)
+        .count()
+}
 
 /// A new limb filter's velocity is unknown: this variance, (mm per frame set)^2.
 const LIMB_VELOCITY_PRIOR_MM2: f32 = 1.0e4;
@@ -855,6 +917,8 @@ impl Refiner {
             subject_mm: MARKER_TEMPLATE_MM.map(Vec3::from),
             subject_fits: [0; MARKER_COUNT],
             limbs: [LimbTrack::default(); LIMB_JOINTS.len()],
+            joint_cell: [UNSEEN_JOINT_CELL; JOINT_COUNT],
+            marker_cell: [UNSEEN_MARKER_CELL; MARKER_COUNT],
         }
     }
 
@@ -957,6 +1021,88 @@ impl Refiner {
             return Some(t.camera_mask);
         }
         self.ray_mask.get(marker).copied().filter(|m| *m != 0)
+    }
+
+    /// Joint `j`'s evidence cell after the last call (step 13; [`JOINT_EVIDENCE_CELLS`]).
+    pub fn joint_evidence(&self, j: usize) -> usize {
+        self.joint_cell
+            .get(j)
+            .map_or(UNSEEN_JOINT_CELL, |c| *c)
+            .into()
+    }
+
+    /// Marker `i`'s evidence cell after the last call (step 13; [`MARKER_EVIDENCE_CELLS`]).
+    pub fn marker_evidence(&self, i: usize) -> usize {
+        self.marker_cell
+            .get(i)
+            .map_or(UNSEEN_MARKER_CELL, |c| *c)
+            .into()
+    }
+
+    /// How likely joint `j` is within 50 mm of where the last call put it, 0..1: the rate
+    /// counted on the training split for its evidence cell ([`JOINT_CONFIDENCE`]).
+    pub fn joint_confidence(&self, j: usize) -> f32 {
+        JOINT_CONFIDENCE
+            .get(j)
+            .and_then(|row| row.get(self.joint_evidence(j)))
+            .map_or(0.0, |c| f32::from(*c) / 255.0)
+    }
+
+    /// How likely marker `i` is within 50 mm of where the last call put it, 0..1
+    /// ([`MARKER_CONFIDENCE`]).
+    pub fn marker_confidence(&self, i: usize) -> f32 {
+        MARKER_CONFIDENCE
+            .get(i)
+            .and_then(|row| row.get(self.marker_evidence(i)))
+            .map_or(0.0, |c| f32::from(*c) / 255.0)
+    }
+
+    /// Step 13: each joint's and marker's evidence cell, from what placed it and how much
+    /// the labelled markers near it weigh.
+    fn judge(&mut self, fitted: &[Option<Similarity>; JOINT_COUNT]) {
+        let spread = self.config.segment_joint_spread_mm;
+        let labelled = self.labelled_count();
+        let frame_bin = EVIDENCE_LABELLED_EDGES
+            .iter()
+            .take_while(|e| labelled >= **e)
+            .count();
+        for (j, distances) in JOINT_MARKER_MM.iter().enumerate() {
+            let fits = SEGMENT_JOINTS
+                .iter()
+                .filter(|sj| {
+                    sj.joint as usize == j
+                        && sj.spread_mm <= spread
+                        && fitted.get(sj.segment as usize).is_some_and(|f| f.is_some())
+                })
+                .count()
+                .min(2);
+            let weight: f32 = self.labelled_weights(distances).map(|(_, _, w)| w).sum();
+            self.joint_cell[j] = (frame_bin * JOINT_CELLS_PER_FRAME_BIN
+                + fits * EVIDENCE_WEIGHT_BINS
+                + evidence_weight_bin(weight)) as u8;
+        }
+        for i in 0..MARKER_COUNT {
+            let placement = match self.label[i] {
+                Some(t) if usize::from(t) < self.first_single => Placement::TwoCameras,
+                Some(_) => Placement::OneCamera,
+                None if self.ray_mask[i] != 0 => Placement::OneCamera,
+                None if fitted
+                    .get(usize::from(MARKER_SEGMENT[i]))
+                    .is_some_and(|f| f.is_some()) =>
+                {
+                    Placement::SegmentFit
+                }
+                None => Placement::Guessed,
+            };
+            let weight: f32 = self
+                .labelled_weights(&MARKER_MARKER_MM[i])
+                .filter(|(k, _, _)| *k != i)
+                .map(|(_, _, w)| w)
+                .sum();
+            self.marker_cell[i] = (frame_bin * MARKER_CELLS_PER_FRAME_BIN
+                + placement as usize * EVIDENCE_WEIGHT_BINS
+                + evidence_weight_bin(weight)) as u8;
+        }
     }
 
     /// Where tracking expects marker `i` (it was measured in the last frame set), moving on
@@ -1116,6 +1262,8 @@ impl Refiner {
         self.label = [None; MARKER_COUNT];
         self.fixed = [false; MARKER_COUNT];
         self.ray_mask = [0; MARKER_COUNT];
+        self.joint_cell = [UNSEEN_JOINT_CELL; JOINT_COUNT];
+        self.marker_cell = [UNSEEN_MARKER_CELL; MARKER_COUNT];
         if markers.iter().any(|m| !m.is_finite()) {
             self.forget();
             return stats;
@@ -1227,6 +1375,7 @@ impl Refiner {
         } else {
             self.limbs = [LimbTrack::default(); LIMB_JOINTS.len()];
         }
+        self.judge(&fitted);
         self.last_fit = fitted;
         self.before = self.last;
         self.before_measured = self.last_measured;
@@ -2296,6 +2445,79 @@ mod tests {
         r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
         let unmeasured = members[4..].iter().map(|&i| markers[i].distance(truth[i]));
         assert!(unmeasured.fold(0.0f32, f32::max) > 1.0);
+    }
+
+    #[test]
+    fn what_placed_each_joint_and_marker_is_its_evidence_and_sets_its_confidence() {
+        // The left forearm as above: four of its markers seen by cameras 0 and 1.
+        let pose = Similarity {
+            rotation: glam::Quat::from_axis_angle(Vec3::new(0.3, 0.2, 1.0).normalize(), 1.1),
+            scale: 1.03,
+            translation: Vec3::new(400.0, 1200.0, 150.0),
+        };
+        let segment = joint::LEFT_FORE_ARM;
+        let members: HVec<usize, 8> = segment_members(segment).collect();
+        let truth: [Vec3; MARKER_COUNT] =
+            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        let mut markers = truth.map(|m| m + Vec3::new(0.0, 30.0, 0.0));
+        let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+        let mut cloud: HVec<CloudPoint, 16> = HVec::new();
+        for (n, &i) in members.iter().take(4).enumerate() {
+            let _ = cloud.push(seen(0, truth[i], 20.0 - n as f32));
+            let _ = cloud.push(seen(1, truth[i], n as f32 - 15.0));
+        }
+        let mut r = Refiner::new(RefineConfig::default());
+        let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+        assert_eq!(s.segments, 1, "{s:?}");
+        let placement = |i: usize| Placement::of_cell(r.marker_evidence(i));
+        for &i in &members[..4] {
+            assert_eq!(placement(i), Placement::TwoCameras, "marker {i}");
+        }
+        for &i in &members[4..] {
+            assert_eq!(placement(i), Placement::SegmentFit, "marker {i}");
+        }
+        // A toe marker, far from the forearm on the body: guessed, nothing labelled near.
+        let toe = (0..MARKER_COUNT)
+            .find(|&i| usize::from(MARKER_SEGMENT[i]) == joint::RIGHT_TOE_BASE)
+            .or_else(|| {
+                (0..MARKER_COUNT).find(|&i| usize::from(MARKER_SEGMENT[i]) == joint::RIGHT_FOOT)
+            });
+        let Some(toe) = toe else {
+            panic!("no right foot marker in the tables");
+        };
+        assert_eq!(r.marker_evidence(toe), UNSEEN_MARKER_CELL as usize);
+        // The wrist: placed by the forearm's fit, with labelled markers near it; the right
+        // ankle: neither.
+        let wrist = r.joint_evidence(joint::LEFT_HAND);
+        assert!(wrist / EVIDENCE_WEIGHT_BINS >= 1, "cell {wrist}");
+        assert!(wrist % EVIDENCE_WEIGHT_BINS >= 3, "cell {wrist}");
+        assert_eq!(
+            r.joint_evidence(joint::RIGHT_FOOT),
+            UNSEEN_JOINT_CELL as usize
+        );
+        // The counted tables make those more confident than the unseen ones.
+        assert!(r.joint_confidence(joint::LEFT_HAND) > r.joint_confidence(joint::RIGHT_FOOT) + 0.2);
+        assert!(r.marker_confidence(members[0]) > r.marker_confidence(toe) + 0.2);
+        // Four markers labelled in the whole set: the lowest frame bin, where even a marker
+        // on two cameras' rays is less sure (the model may have put the labels on the wrong
+        // points) than in a set that measured most of the body.
+        assert!(r.marker_evidence(members[0]) < MARKER_CELLS_PER_FRAME_BIN);
+        let in_a_measured_set = MARKER_CONFIDENCE[members[0]]
+            [r.marker_evidence(members[0]) + 2 * MARKER_CELLS_PER_FRAME_BIN];
+        assert!(f32::from(in_a_measured_set) / 255.0 > r.marker_confidence(members[0]));
+        // A model output that is not finite: nothing is judged measured.
+        markers[0] = Vec3::NAN;
+        r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+        assert_eq!(r.marker_evidence(members[0]), UNSEEN_MARKER_CELL as usize);
+        assert_eq!(
+            r.joint_evidence(joint::LEFT_HAND),
+            UNSEEN_JOINT_CELL as usize
+        );
+        // The weight bins' edges.
+        assert_eq!(
+            [0.0, 0.05, 0.3, 4.0, 99.0].map(evidence_weight_bin),
+            [0, 1, 2, 6, 6]
+        );
     }
 
     #[test]

@@ -80,6 +80,20 @@ enum Command {
         #[arg(long)]
         rig: Option<PathBuf>,
     },
+    /// Count the refinement's confidence tables on a split's predictions (the training
+    /// split's, made by the shipped model) refined with the default settings, and write them
+    /// as the Rust source of `firmware/core/src/refine/confidence.rs`.
+    ConfidenceTables {
+        #[arg(long)]
+        dataset: PathBuf,
+        #[arg(long)]
+        predictions: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// The rig the split was made with; default the built-in rig.
+        #[arg(long)]
+        rig: Option<PathBuf>,
+    },
     /// Put result files (JSON reports) side by side.
     Compare { reports: Vec<PathBuf> },
     /// Write a reference baseline's predictions for a split.
@@ -218,6 +232,43 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
                 out.display()
             );
         }
+        Command::ConfidenceTables {
+            dataset,
+            predictions,
+            out,
+            rig,
+        } => {
+            use democap_tools::refine::{
+                camera_centres, confidence_source, confidence_tables, dropped_cameras,
+            };
+            let rig_config = load_rig(rig.as_deref())?;
+            let centres = camera_centres(&rig_config).map_err(|e| (65, e))?;
+            let truth = DatasetTruth::load(&dataset).map_err(|e| (66, e))?;
+            let pred = Predictions::load(&predictions).map_err(|e| (66, e))?;
+            let dropped = dropped_cameras(&predictions, truth.len()).map_err(|e| (65, e))?;
+            let tables = confidence_tables(
+                &truth,
+                &pred,
+                dropped.as_deref(),
+                &centres,
+                democap_core::refine::RefineConfig::default(),
+            )
+            .map_err(|e| (65, e))?;
+            let how = format!(
+                "democap-eval confidence-tables --dataset {} --predictions {}{}",
+                dataset.display(),
+                predictions.display(),
+                rig.as_ref()
+                    .map_or(String::new(), |r| format!(" --rig {}", r.display()))
+            );
+            std::fs::write(&out, confidence_source(&tables, &how))
+                .map_err(|e| (73, format!("{}: {e}", out.display())))?;
+            eprintln!(
+                "wrote the refinement's confidence tables from {} samples to {}",
+                tables.samples,
+                out.display()
+            );
+        }
         Command::Compare { reports } => {
             if reports.is_empty() {
                 return Err((64, "compare needs at least one report".into()));
@@ -300,6 +351,8 @@ fn report_from_json(v: &serde_json::Value) -> Result<Report, String> {
         per_joint: Vec::new(),
         per_action: Vec::new(),
         per_region: Vec::new(),
+        joint_confidence: None,
+        marker_confidence: None,
     })
 }
 
