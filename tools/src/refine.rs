@@ -290,19 +290,23 @@ impl ConfidenceTables {
     }
 }
 
-/// Counts [`ConfidenceTables`] on `split`'s predictions refined with `config`.
+/// Counts [`ConfidenceTables`] on `split`'s predictions refined with `config`: each of
+/// `runs` (predictions, and the cameras each sample's prediction had removed) counted in
+/// turn, so the tables can hold frame sets from all four cameras and from fewer.
 pub fn confidence_tables(
     split: &DatasetTruth,
-    pred: &Predictions,
-    dropped: Option<&[u8]>,
+    runs: &[(&Predictions, Option<&[u8]>)],
     centres: &[Option<Vec3>; MAX_CAMERAS],
     config: RefineConfig,
 ) -> Result<ConfidenceTables, String> {
     if split.is_empty() {
         return Err(format!("the {} split has no samples to count", split.split));
     }
+    if runs.is_empty() {
+        return Err("no predictions to count the confidence tables on".into());
+    }
     let mut t = ConfidenceTables {
-        samples: split.len(),
+        samples: split.len() * runs.len(),
         joint_counts: vec![[(0, 0); JOINT_EVIDENCE_CELLS]; JOINT_COUNT],
         marker_counts: vec![[(0, 0); MARKER_EVIDENCE_CELLS]; MARKER_COUNT],
     };
@@ -312,30 +316,32 @@ pub fn confidence_tables(
             c.1 += u64::from(truth.distance(at) < CONFIDENCE_RADIUS_MM);
         }
     };
-    refine_each(
-        split,
-        pred,
-        dropped,
-        centres,
-        config,
-        SubjectStart::Fresh,
-        |i, r, s| {
-            for j in 0..JOINT_COUNT {
-                count(
-                    &mut t.joint_counts[j][r.joint_evidence(j)],
-                    split.joints[i][j],
-                    s.joints[j],
-                );
-            }
-            for k in 0..MARKER_COUNT {
-                count(
-                    &mut t.marker_counts[k][r.marker_evidence(k)],
-                    split.markers[i][k],
-                    s.markers[k],
-                );
-            }
-        },
-    )?;
+    for (pred, dropped) in runs {
+        refine_each(
+            split,
+            pred,
+            *dropped,
+            centres,
+            config,
+            SubjectStart::Fresh,
+            |i, r, s| {
+                for j in 0..JOINT_COUNT {
+                    count(
+                        &mut t.joint_counts[j][r.joint_evidence(j)],
+                        split.joints[i][j],
+                        s.joints[j],
+                    );
+                }
+                for k in 0..MARKER_COUNT {
+                    count(
+                        &mut t.marker_counts[k][r.marker_evidence(k)],
+                        split.markers[i][k],
+                        s.markers[k],
+                    );
+                }
+            },
+        )?;
+    }
     Ok(t)
 }
 

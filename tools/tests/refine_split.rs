@@ -287,7 +287,8 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
 
     // The confidence tables counted on this split's refined predictions: every joint and
     // every marker with a truth once per sample, its hits the refined ones within 50 mm.
-    let conf = confidence_tables(&truth, &pred, None, &centres, RefineConfig::default()).unwrap();
+    let conf =
+        confidence_tables(&truth, &[(&pred, None)], &centres, RefineConfig::default()).unwrap();
     assert_eq!(conf.samples, truth.len());
     let sum = |c: &[(u64, u64)]| c.iter().fold((0, 0), |(n, h), x| (n + x.0, h + x.1));
     let (nj, hj) = sum(&conf.joint_counts.concat());
@@ -314,6 +315,24 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
         .filter(|m| m.is_finite())
         .count();
     assert_eq!(nm, finite_markers as u64);
+    // Two runs of predictions (all four cameras, and camera 0 alone) are both counted.
+    let camera_0_alone = vec![0b1110u8; truth.len()];
+    let both = confidence_tables(
+        &truth,
+        &[(&pred, None), (&pred, Some(&camera_0_alone))],
+        &centres,
+        RefineConfig::default(),
+    )
+    .unwrap();
+    assert_eq!(both.samples, 2 * truth.len());
+    let (nj2, hj2) = sum(&both.joint_counts.concat());
+    assert_eq!(nj2, 2 * nj);
+    assert!(
+        hj2 < 2 * hj,
+        "camera 0 alone: {} of {nj} within 50 mm",
+        hj2 - hj
+    );
+    assert!(confidence_tables(&truth, &[], &centres, RefineConfig::default()).is_err());
     // Markers on two cameras' points end within 50 mm more often than the ones guessed.
     let rate_of = |placement: Placement| {
         let (n, h) = conf

@@ -86,8 +86,10 @@ enum Command {
     ConfidenceTables {
         #[arg(long)]
         dataset: PathBuf,
-        #[arg(long)]
-        predictions: PathBuf,
+        /// Predictions folders of the split, each counted (e.g. from all four cameras and
+        /// from three: `predict split --cameras 3`).
+        #[arg(long, required = true)]
+        predictions: Vec<PathBuf>,
         #[arg(long)]
         out: PathBuf,
         /// The rig the split was made with; default the built-in rig.
@@ -244,20 +246,28 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
             let rig_config = load_rig(rig.as_deref())?;
             let centres = camera_centres(&rig_config).map_err(|e| (65, e))?;
             let truth = DatasetTruth::load(&dataset).map_err(|e| (66, e))?;
-            let pred = Predictions::load(&predictions).map_err(|e| (66, e))?;
-            let dropped = dropped_cameras(&predictions, truth.len()).map_err(|e| (65, e))?;
+            let mut loaded = Vec::new();
+            for p in &predictions {
+                let pred = Predictions::load(p).map_err(|e| (66, e))?;
+                let dropped = dropped_cameras(p, truth.len()).map_err(|e| (65, e))?;
+                loaded.push((pred, dropped));
+            }
+            let runs: Vec<(&Predictions, Option<&[u8]>)> =
+                loaded.iter().map(|(p, d)| (p, d.as_deref())).collect();
             let tables = confidence_tables(
                 &truth,
-                &pred,
-                dropped.as_deref(),
+                &runs,
                 &centres,
                 democap_core::refine::RefineConfig::default(),
             )
             .map_err(|e| (65, e))?;
             let how = format!(
-                "democap-eval confidence-tables --dataset {} --predictions {}{}",
+                "democap-eval confidence-tables --dataset {}{}{}",
                 dataset.display(),
-                predictions.display(),
+                predictions
+                    .iter()
+                    .map(|p| format!(" --predictions {}", p.display()))
+                    .collect::<String>(),
                 rig.as_ref()
                     .map_or(String::new(), |r| format!(" --rig {}", r.display()))
             );
