@@ -1518,7 +1518,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     // The refinement's judged sets and summed joint confidences at the last status, and
     // the coverage it said last.
     let (mut judged_at_status, mut confidence_at_status) = (0u64, 0.0f64);
-    let mut coverage_said = Coverage::Unknown;
+    let (mut coverage_now, mut coverage_said) = (Coverage::Unknown, Coverage::Unknown);
     let mut pipe = Box::new(CloudPipeline::new(PipelineConfig::default(), rig.volume));
     let clock = MonotonicClock;
     let start = clock.now_nanos();
@@ -1837,7 +1837,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 });
                 (judged_at_status, confidence_at_status) =
                     (st.judged_sets, st.joint_confidence_sum);
-                let coverage = Coverage::of(joint_confidence);
+                let coverage = coverage_now.after(joint_confidence);
+                coverage_now = coverage;
                 if coverage != coverage_said && coverage != Coverage::Unknown {
                     health.say(coverage_line(coverage, joint_confidence.unwrap_or(0.0)));
                     coverage_said = coverage;

@@ -156,6 +156,9 @@ pub enum Coverage {
 pub const COVERAGE_GOOD: f32 = 0.85;
 /// Below this the performer is poorly covered.
 pub const COVERAGE_POOR: f32 = 0.65;
+/// [`Coverage::after`] leaves a coverage only when the mean is this far past the threshold,
+/// so a performer standing at a threshold is not said to change every interval.
+pub const COVERAGE_HYSTERESIS: f32 = 0.03;
 
 impl Coverage {
     /// The coverage of an interval's mean joint confidence (`None`: nothing refined).
@@ -166,6 +169,36 @@ impl Coverage {
             Some(c) if c >= COVERAGE_GOOD => Self::Good,
             Some(c) if c >= COVERAGE_POOR => Self::Partial,
             Some(_) => Self::Poor,
+        }
+    }
+
+    /// The coverage after an interval of `mean_joint_confidence`, coming from `self`: as
+    /// [`Coverage::of`], except that a change to a better or a worse coverage needs the mean
+    /// [`COVERAGE_HYSTERESIS`] past the threshold between them.
+    pub fn after(self, mean_joint_confidence: Option<f32>) -> Self {
+        let now = Self::of(mean_joint_confidence);
+        let (Some(c), true) = (mean_joint_confidence, self != Self::Unknown) else {
+            return now;
+        };
+        let rank = |v: Self| match v {
+            Self::Poor => 0,
+            Self::Partial => 1,
+            _ => 2,
+        };
+        let shifted = if rank(now) > rank(self) {
+            c - COVERAGE_HYSTERESIS
+        } else if rank(now) < rank(self) {
+            c + COVERAGE_HYSTERESIS
+        } else {
+            return now;
+        };
+        // Moved past the threshold by the margin: as far as the shifted mean says, and at
+        // least not back beyond where it came from.
+        let moved = Self::of(Some(shifted));
+        if rank(moved) == rank(self) {
+            self
+        } else {
+            moved
         }
     }
 
@@ -200,6 +233,33 @@ mod tests {
         );
         assert_eq!(Coverage::of(Some(COVERAGE_POOR)), Coverage::Partial);
         assert_eq!(Coverage::of(Some(COVERAGE_POOR - 0.01)), Coverage::Poor);
+        // Once judged, a change needs the margin past the threshold.
+        let h = COVERAGE_HYSTERESIS;
+        let good = Coverage::Good;
+        assert_eq!(good.after(Some(COVERAGE_GOOD - h / 2.0)), Coverage::Good);
+        assert_eq!(good.after(Some(COVERAGE_GOOD - 2.0 * h)), Coverage::Partial);
+        assert_eq!(good.after(Some(0.3)), Coverage::Poor);
+        let partial = Coverage::Partial;
+        assert_eq!(
+            partial.after(Some(COVERAGE_GOOD + h / 2.0)),
+            Coverage::Partial
+        );
+        assert_eq!(partial.after(Some(COVERAGE_GOOD + 2.0 * h)), Coverage::Good);
+        assert_eq!(
+            partial.after(Some(COVERAGE_POOR - h / 2.0)),
+            Coverage::Partial
+        );
+        assert_eq!(partial.after(Some(COVERAGE_POOR - 2.0 * h)), Coverage::Poor);
+        assert_eq!(
+            Coverage::Poor.after(Some(COVERAGE_POOR + h / 2.0)),
+            Coverage::Poor
+        );
+        // From poor straight to good when the mean is far up.
+        assert_eq!(Coverage::Poor.after(Some(0.95)), Coverage::Good);
+        assert_eq!(Coverage::Poor.after(Some(COVERAGE_GOOD)), Coverage::Partial);
+        // Nothing refined: unknown, whatever came before; from unknown, no margin.
+        assert_eq!(good.after(None), Coverage::Unknown);
+        assert_eq!(Coverage::Unknown.after(Some(COVERAGE_GOOD)), Coverage::Good);
     }
 
     fn healthy() -> IntervalCounts {
