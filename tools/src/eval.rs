@@ -403,17 +403,30 @@ impl Predictions {
         }
         let marker_confidence = load_confidence::<MARKER_COUNT>(dir, PRED_MARKER_CONFIDENCE)?;
         let joint_confidence = load_confidence::<JOINT_COUNT>(dir, PRED_JOINT_CONFIDENCE)?;
+        let pred = Self {
+            markers,
+            joints,
+            marker_confidence,
+            joint_confidence,
+        };
+        pred.check_confidences()
+            .map_err(|e| format!("{}: {e}", dir.display()))?;
+        Ok(pred)
+    }
+
+    /// Each confidence file covers as many samples as the predictions it is of.
+    pub fn check_confidences(&self) -> Result<(), String> {
         for (name, conf, of, what) in [
             (
                 PRED_MARKER_CONFIDENCE,
-                marker_confidence.as_ref().map(Vec::len),
-                markers.as_ref().map(Vec::len),
+                self.marker_confidence.as_ref().map(Vec::len),
+                self.markers.as_ref().map(Vec::len),
                 PRED_MARKERS,
             ),
             (
                 PRED_JOINT_CONFIDENCE,
-                joint_confidence.as_ref().map(Vec::len),
-                joints.as_ref().map(Vec::len),
+                self.joint_confidence.as_ref().map(Vec::len),
+                self.joints.as_ref().map(Vec::len),
                 PRED_JOINTS,
             ),
         ] {
@@ -421,18 +434,12 @@ impl Predictions {
                 && of != Some(c)
             {
                 return Err(format!(
-                    "{}: {name} covers {c} samples but {what} {}",
-                    dir.display(),
+                    "{name} covers {c} samples but {what} {}",
                     of.map_or("is absent".into(), |n| format!("covers {n}"))
                 ));
             }
         }
-        Ok(Self {
-            markers,
-            joints,
-            marker_confidence,
-            joint_confidence,
-        })
+        Ok(())
     }
 
     /// Writes the predictions in the format [`Self::load`] reads.
@@ -723,27 +730,7 @@ pub fn evaluate(name: &str, truth: &DatasetTruth, pred: &Predictions) -> Result<
     // Per sample: (confidence, error) of each scored joint and marker.
     let mut joint_confidence = Vec::new();
     let mut marker_confidence = Vec::new();
-    for (what, conf, of) in [
-        (
-            "joint",
-            pred.joint_confidence.as_ref().map(Vec::len),
-            pred.joints.as_ref().map(Vec::len),
-        ),
-        (
-            "marker",
-            pred.marker_confidence.as_ref().map(Vec::len),
-            pred.markers.as_ref().map(Vec::len),
-        ),
-    ] {
-        if let Some(c) = conf
-            && of != Some(c)
-        {
-            return Err(format!(
-                "{c} {what} confidences for {} {what} predictions",
-                of.unwrap_or(0)
-            ));
-        }
-    }
+    pred.check_confidences()?;
     for i in 0..n {
         let region = &mut by_region[region_of(truth.joints[i][joint::HIPS])];
         region.samples += 1;

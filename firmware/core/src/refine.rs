@@ -87,6 +87,16 @@
 //!     taken at once (`limb_filter_maneuver_gate`): an unmeasured limb no longer jumps with
 //!     the model's guess from one frame set to the next. The markers are not filtered.
 //!
+//! 13. **Judge** each joint and marker: its evidence cell is what placed it (for a marker,
+//!     two cameras' rays, one camera's ray, its segment's fit, or only the model and the
+//!     field: [`Placement`]; for a joint, how many segment fits), how much the labelled
+//!     markers near it on the body weigh ([`EVIDENCE_WEIGHT_EDGES`]) and how many markers
+//!     the whole frame set labelled ([`EVIDENCE_LABELLED_EDGES`]), and its confidence
+//!     ([`Refiner::joint_confidence`], [`Refiner::marker_confidence`]) the share of the
+//!     training split's joints or markers in that cell that ended within 50 mm of the truth
+//!     ([`JOINT_CONFIDENCE`], [`MARKER_CONFIDENCE`], counted by `democap-eval
+//!     confidence-tables` for the default settings and the shipped model).
+//!
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
 //! and allocates nothing.
@@ -2393,20 +2403,37 @@ mod tests {
         assert!(r.label_of(relb).is_none());
     }
 
-    #[test]
-    fn four_measured_markers_of_a_segment_place_its_others_and_its_joints() {
-        // The left forearm's markers (the hand's are on it too) where its template says,
-        // turned and moved; the model put everything 30 mm off.
+    /// The left forearm's markers (the hand's are on it too) where its template says, turned
+    /// and moved, and four of them seen by cameras 0 and 1: the pose, the forearm's
+    /// members, every marker's true place, and the cloud.
+    fn forearm_seen_by_two_cameras() -> (
+        Similarity,
+        HVec<usize, 8>,
+        [Vec3; MARKER_COUNT],
+        HVec<CloudPoint, 16>,
+    ) {
         let pose = Similarity {
             rotation: glam::Quat::from_axis_angle(Vec3::new(0.3, 0.2, 1.0).normalize(), 1.1),
             scale: 1.03,
             translation: Vec3::new(400.0, 1200.0, 150.0),
         };
-        let segment = joint::LEFT_FORE_ARM;
-        let members: HVec<usize, 8> = segment_members(segment).collect();
+        let members: HVec<usize, 8> = segment_members(joint::LEFT_FORE_ARM).collect();
         assert!(members.len() >= 6);
         let truth: [Vec3; MARKER_COUNT] =
             core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        let mut cloud: HVec<CloudPoint, 16> = HVec::new();
+        for (n, &i) in members.iter().take(4).enumerate() {
+            let _ = cloud.push(seen(0, truth[i], 20.0 - n as f32));
+            let _ = cloud.push(seen(1, truth[i], n as f32 - 15.0));
+        }
+        (pose, members, truth, cloud)
+    }
+
+    #[test]
+    fn four_measured_markers_of_a_segment_place_its_others_and_its_joints() {
+        // The model put everything 30 mm off.
+        let (pose, members, truth, cloud) = forearm_seen_by_two_cameras();
+        let segment = joint::LEFT_FORE_ARM;
         let offset = Vec3::new(0.0, 30.0, 0.0);
         let mut markers = truth.map(|m| m + offset);
         let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
@@ -2417,12 +2444,6 @@ mod tests {
         {
             joint_truth[sj.joint as usize] = pose.apply(Vec3::from(sj.template_mm));
             joints[sj.joint as usize] = joint_truth[sj.joint as usize] + offset;
-        }
-        // Cameras 0 and 1 saw four of them.
-        let mut cloud: HVec<CloudPoint, 16> = HVec::new();
-        for (n, &i) in members.iter().take(4).enumerate() {
-            let _ = cloud.push(seen(0, truth[i], 20.0 - n as f32));
-            let _ = cloud.push(seen(1, truth[i], n as f32 - 15.0));
         }
         let mut r = Refiner::new(RefineConfig::default());
         let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
@@ -2449,23 +2470,10 @@ mod tests {
 
     #[test]
     fn what_placed_each_joint_and_marker_is_its_evidence_and_sets_its_confidence() {
-        // The left forearm as above: four of its markers seen by cameras 0 and 1.
-        let pose = Similarity {
-            rotation: glam::Quat::from_axis_angle(Vec3::new(0.3, 0.2, 1.0).normalize(), 1.1),
-            scale: 1.03,
-            translation: Vec3::new(400.0, 1200.0, 150.0),
-        };
-        let segment = joint::LEFT_FORE_ARM;
-        let members: HVec<usize, 8> = segment_members(segment).collect();
-        let truth: [Vec3; MARKER_COUNT] =
-            core::array::from_fn(|i| pose.apply(Vec3::from(MARKER_TEMPLATE_MM[i])));
+        // Four of the left forearm's markers seen by cameras 0 and 1.
+        let (_, members, truth, cloud) = forearm_seen_by_two_cameras();
         let mut markers = truth.map(|m| m + Vec3::new(0.0, 30.0, 0.0));
         let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
-        let mut cloud: HVec<CloudPoint, 16> = HVec::new();
-        for (n, &i) in members.iter().take(4).enumerate() {
-            let _ = cloud.push(seen(0, truth[i], 20.0 - n as f32));
-            let _ = cloud.push(seen(1, truth[i], n as f32 - 15.0));
-        }
         let mut r = Refiner::new(RefineConfig::default());
         let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
         assert_eq!(s.segments, 1, "{s:?}");
@@ -2489,7 +2497,8 @@ mod tests {
         // The wrist: placed by the forearm's fit, with labelled markers near it; the right
         // ankle: neither.
         let wrist = r.joint_evidence(joint::LEFT_HAND);
-        assert!(wrist / EVIDENCE_WEIGHT_BINS >= 1, "cell {wrist}");
+        let fits = (wrist % JOINT_CELLS_PER_FRAME_BIN) / EVIDENCE_WEIGHT_BINS;
+        assert!(fits >= 1, "cell {wrist}");
         assert!(wrist % EVIDENCE_WEIGHT_BINS >= 3, "cell {wrist}");
         assert_eq!(
             r.joint_evidence(joint::RIGHT_FOOT),
