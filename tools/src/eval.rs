@@ -528,6 +528,10 @@ pub struct RegionRow {
     pub mean_joint_confidence: Option<f64>,
 }
 
+/// The distance within which a confidence promises a joint or marker, mm (PCK3D@50's
+/// threshold; `democap_core::refine`'s tables are counted with it too).
+pub const CONFIDENCE_RADIUS_MM: f32 = 50.0;
+
 /// The upper edges of [`Calibration::rows`] but the last (which ends at 1).
 pub const CONFIDENCE_EDGES: [f64; 9] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];
 
@@ -571,7 +575,7 @@ pub fn calibration(samples: &[Vec<(f32, f32)>]) -> Option<Calibration> {
     let bins = CONFIDENCE_EDGES.len() + 1;
     // Per row: count, summed confidence, hits, summed error.
     let mut rows = vec![(0usize, 0.0f64, 0usize, 0.0f64); bins];
-    let (mut n, mut conf_sum, mut hits, mut brier) = (0usize, 0.0f64, 0usize, 0.0f64);
+    let mut brier = 0.0f64;
     // Per sample: mean confidence and share within 50 mm.
     let mut per_sample = Vec::new();
     for s in samples {
@@ -581,22 +585,22 @@ pub fn calibration(samples: &[Vec<(f32, f32)>]) -> Option<Calibration> {
         let (mut c_sum, mut h) = (0.0f64, 0usize);
         for &(c, e) in s {
             let c = f64::from(c);
-            let hit = e < 50.0;
+            let hit = e < CONFIDENCE_RADIUS_MM;
             let row = CONFIDENCE_EDGES.iter().take_while(|t| c >= **t).count();
             let r = &mut rows[row];
             r.0 += 1;
             r.1 += c;
             r.2 += usize::from(hit);
             r.3 += f64::from(e);
-            n += 1;
-            conf_sum += c;
-            hits += usize::from(hit);
             brier += (c - f64::from(u8::from(hit))).powi(2);
             c_sum += c;
             h += usize::from(hit);
         }
         per_sample.push((c_sum / s.len() as f64, h as f64 / s.len() as f64));
     }
+    let (n, conf_sum, hits) = rows
+        .iter()
+        .fold((0, 0.0, 0), |(n, c, h), r| (n + r.0, c + r.1, h + r.2));
     if n == 0 {
         return None;
     }

@@ -13,6 +13,7 @@ use democap_core::refine::{
 use democap_sim::RigConfig;
 use glam::Vec3;
 
+pub use crate::eval::CONFIDENCE_RADIUS_MM;
 use crate::eval::{DatasetTruth, Predictions};
 use crate::npy;
 
@@ -253,9 +254,6 @@ pub struct ConfidenceTables {
 /// (or marker), so a rare cell of one joint leans on the others'.
 pub const CONFIDENCE_PRIOR_COUNTS: f64 = 20.0;
 
-/// The distance within which a joint or marker counts as right, mm (PCK3D@50).
-pub const CONFIDENCE_RADIUS_MM: f32 = 50.0;
-
 impl ConfidenceTables {
     /// The tables' rates, 0..255: each cell's hits over its count, pooled with the rate of
     /// that cell over all rows ([`CONFIDENCE_PRIOR_COUNTS`]), itself pooled with the rate of
@@ -348,7 +346,7 @@ pub fn confidence_tables(
 /// The Rust source of `firmware/core/src/refine/confidence.rs` for `t`; `how` is the command
 /// that made it.
 pub fn confidence_source(t: &ConfidenceTables, how: &str) -> String {
-    let rows = |rates: Vec<Vec<u8>>| -> String {
+    fn rows<const C: usize>(rates: &[[u8; C]]) -> String {
         rates
             .iter()
             .map(|r| {
@@ -356,15 +354,9 @@ pub fn confidence_source(t: &ConfidenceTables, how: &str) -> String {
                 format!("    [{}],\n", cells.join(", "))
             })
             .collect()
-    };
-    let joints = ConfidenceTables::rates(&t.joint_counts)
-        .into_iter()
-        .map(|r| r.to_vec())
-        .collect();
-    let markers = ConfidenceTables::rates(&t.marker_counts)
-        .into_iter()
-        .map(|r| r.to_vec())
-        .collect();
+    }
+    let joints = ConfidenceTables::rates(&t.joint_counts);
+    let markers = ConfidenceTables::rates(&t.marker_counts);
     let (n_j, n_m) = (
         t.joint_counts.iter().flatten().map(|c| c.0).sum::<u64>(),
         t.marker_counts.iter().flatten().map(|c| c.0).sum::<u64>(),
@@ -391,8 +383,8 @@ pub fn confidence_source(t: &ConfidenceTables, how: &str) -> String {
          pub const MARKER_CONFIDENCE: [[u8; MARKER_EVIDENCE_CELLS]; MARKER_COUNT] = [\n{}];\n",
         t.samples,
         CONFIDENCE_PRIOR_COUNTS,
-        rows(joints),
-        rows(markers)
+        rows(&joints),
+        rows(&markers)
     )
 }
 

@@ -1070,22 +1070,13 @@ impl Refiner {
     /// Step 13: each joint's and marker's evidence cell, from what placed it and how much
     /// the labelled markers near it weigh.
     fn judge(&mut self, fitted: &[Option<Similarity>; JOINT_COUNT]) {
-        let spread = self.config.segment_joint_spread_mm;
         let labelled = self.labelled_count();
         let frame_bin = EVIDENCE_LABELLED_EDGES
             .iter()
             .take_while(|e| labelled >= **e)
             .count();
         for (j, distances) in JOINT_MARKER_MM.iter().enumerate() {
-            let fits = SEGMENT_JOINTS
-                .iter()
-                .filter(|sj| {
-                    sj.joint as usize == j
-                        && sj.spread_mm <= spread
-                        && fitted.get(sj.segment as usize).is_some_and(|f| f.is_some())
-                })
-                .count()
-                .min(2);
+            let fits = self.placing_fits(j, fitted).count().min(2);
             let weight: f32 = self.labelled_weights(distances).map(|(_, _, w)| w).sum();
             self.joint_cell[j] = (frame_bin * JOINT_CELLS_PER_FRAME_BIN
                 + fits * EVIDENCE_WEIGHT_BINS
@@ -1472,19 +1463,29 @@ impl Refiner {
                 .sum();
             sigma /= sqrt(1.0 + weight * cfg.limb_filter_marker_weight);
         }
-        for sj in SEGMENT_JOINTS {
-            if sj.joint as usize == j
-                && sj.spread_mm <= cfg.segment_joint_spread_mm
-                && fitted.get(sj.segment as usize).is_some_and(|f| f.is_some())
-            {
-                let fit = sqrt(
-                    cfg.limb_filter_fitted_sigma_mm * cfg.limb_filter_fitted_sigma_mm
-                        + sj.spread_mm * sj.spread_mm,
-                );
-                sigma = sigma.min(fit);
-            }
+        for sj in self.placing_fits(j, fitted) {
+            let fit = sqrt(
+                cfg.limb_filter_fitted_sigma_mm * cfg.limb_filter_fitted_sigma_mm
+                    + sj.spread_mm * sj.spread_mm,
+            );
+            sigma = sigma.min(fit);
         }
         sigma
+    }
+
+    /// The entries of [`SEGMENT_JOINTS`] through which this frame set's fits placed joint
+    /// `j`: its segments that were fitted and hold it within `segment_joint_spread_mm`.
+    fn placing_fits<'a>(
+        &self,
+        j: usize,
+        fitted: &'a [Option<Similarity>; JOINT_COUNT],
+    ) -> impl Iterator<Item = &'static SegmentJoint> + 'a {
+        let spread = self.config.segment_joint_spread_mm;
+        SEGMENT_JOINTS.iter().filter(move |sj| {
+            sj.joint as usize == j
+                && sj.spread_mm <= spread
+                && fitted.get(sj.segment as usize).is_some_and(|f| f.is_some())
+        })
     }
 
     /// Labelled markers at their triangulated points, the others carried by the field.
