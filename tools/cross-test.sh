@@ -63,9 +63,11 @@ skip+=(--skip without_its_calibration_file_the_box_streams_flagged)
 # receiver's 5 s silence: under emulation one model call takes about 12 s (CI's log of
 # session 42: 4 of 90 sets solved, none received in time). It runs natively in
 # tools/test.sh; the core's refine unit tests run here. The same for its confidence test
-# (session 49), which needs ten solved sets too.
+# (session 49), which needs ten solved sets too, and its lost-camera test (session 50),
+# which needs solved sets during a 3 s unplug.
 skip+=(--skip solved_frames_carry_markers_measured_by_two_cameras
-      --skip each_marker_and_joint_is_sent_with_its_chance_of_being_within_50_mm)
+      --skip each_marker_and_joint_is_sent_with_its_chance_of_being_within_50_mm
+      --skip a_camera_unplugged_for_a_while_is_refined_as_lost)
 if [ $quick = 1 ]; then
     # Each renders hundreds of simulated frame sets, 1-6 min apiece under emulation (CI's
     # logs: 231 s, about 150 s, 113 s, 42 s, and 341 s for the control endpoint's 400

@@ -227,14 +227,26 @@ def val_indices(n: int, k: int) -> np.ndarray:
     return np.sort(np.random.default_rng(12345).choice(n, size=min(k, n), replace=False))
 
 
-def camera_drops(n: int, cameras: int, seed: int = 0):
+def camera_drops(n: int, cameras: int, seed: int = 0, clips=None):
     """Deterministic camera removals for the k-camera evaluations: sample i loses cameras
-    (s, s+1, ...) mod 4 with s drawn per sample from a fixed seed (adjacent cameras for 2)."""
+    (s, s+1, ...) mod 4 with s drawn per sample from a fixed seed (adjacent cameras for 2).
+    With `clips` (each sample's clip id) s is drawn per clip, in the order the clips first
+    appear, and every sample of a clip loses the same cameras: a camera lost for a whole
+    take, as the box meets it, where tracking carries over from one frame set to the next."""
     if cameras == CAMERAS:
         return None
     if not 1 <= cameras < CAMERAS:
         raise DataError(f"--cameras must be 1..{CAMERAS}, got {cameras}")
     rng = np.random.default_rng(seed)
-    starts = rng.integers(CAMERAS, size=n)
+    if clips is None:
+        starts = rng.integers(CAMERAS, size=n)
+    else:
+        clips = np.asarray(clips)
+        if clips.shape != (n,):
+            raise DataError(f"clip ids: {clips.shape[0] if clips.ndim else 0} for {n} samples")
+        _, first, inverse = np.unique(clips, return_index=True, return_inverse=True)
+        per_clip = np.empty(len(first), dtype=np.int64)
+        per_clip[np.argsort(first)] = rng.integers(CAMERAS, size=len(first))
+        starts = per_clip[inverse.reshape(-1)]
     k = CAMERAS - cameras
     return [tuple(int((s + j) % CAMERAS) for j in range(k)) for s in starts]

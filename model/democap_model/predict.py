@@ -172,11 +172,12 @@ def runner(path: pathlib.Path):
 
 
 def run_split(models: list[pathlib.Path], ds: Dataset, cameras: int = 4, batch: int = 64,
-              limit: int | None = None, every: int = 1):
+              limit: int | None = None, every: int = 1, clips=None):
     """Predictions of every model on the same rendered inputs: [(markers, joints, confidence)].
 
     `every` > 1 predicts samples 0, every, 2 every, ... only (score with `democap-eval score
-    --every`); each keeps the camera drops it has in a whole-split run."""
+    --every`); each keeps the camera drops it has in a whole-split run. `clips` (each
+    sample's clip id, `clip_ids`): each clip loses the same cameras (`camera_drops`)."""
     if every < 1:
         raise DataError(f"--every {every}: the stride must be at least 1")
     runners = [runner(m) for m in models]
@@ -184,7 +185,7 @@ def run_split(models: list[pathlib.Path], ds: Dataset, cameras: int = 4, batch: 
     if limit is not None:
         chosen = chosen[:limit]
     n = len(chosen)
-    all_drops = camera_drops(len(ds), cameras)
+    all_drops = camera_drops(len(ds), cameras, clips=clips)
     drops = None if all_drops is None else [all_drops[i] for i in chosen]
     results = []
     for m, r in zip(models, runners):
@@ -213,14 +214,26 @@ def run_split(models: list[pathlib.Path], ds: Dataset, cameras: int = 4, batch: 
     return results
 
 
-def dropped_camera_masks(n: int, cameras: int, every: int, count: int):
+def dropped_camera_masks(n: int, cameras: int, every: int, count: int, clips=None):
     """Per predicted sample, the bit mask of the cameras `run_split` removed (None for all
     cameras): `democap-eval refine` removes the same cameras' points."""
-    drops = camera_drops(n, cameras)
+    drops = camera_drops(n, cameras, clips=clips)
     if drops is None:
         return None
     chosen = np.arange(0, n, every)[:count]
     return np.array([sum(1 << c for c in drops[i]) for i in chosen], dtype=np.uint8)
+
+
+def clip_ids(ds: Dataset):
+    """Each sample's clip id (`sample_clip.npy`), for `--lose clip`; a missing or short file
+    is named."""
+    path = ds.dir / "sample_clip.npy"
+    if not path.is_file():
+        raise DataError(f"{path}: missing (--lose clip needs each sample's clip)")
+    clips = np.load(path)
+    if clips.shape != (len(ds),):
+        raise DataError(f"{path}: shape {clips.shape}, expected ({len(ds)},), one per sample")
+    return clips
 
 
 def write_predictions(out: pathlib.Path, markers, joints, meta: dict, dropped=None):
@@ -279,6 +292,9 @@ def main(argv=None):
     p.add_argument("--out", type=pathlib.Path, action="append", required=True,
                    help="one per --model, in order")
     p.add_argument("--cameras", type=int, default=4)
+    p.add_argument("--lose", choices=("sample", "clip"), default="sample",
+                   help="with --cameras 3 or 2: draw the lost cameras per sample, or per clip "
+                        "(the same cameras lost for a whole take, as the box meets it)")
     p.add_argument("--limit", type=int)
     p.add_argument("--every", type=int, default=1,
                    help="predict every Nth sample only (democap-eval score --every N)")
@@ -294,11 +310,15 @@ def main(argv=None):
             if len(args.out) != len(args.model):
                 raise DataError(f"{len(args.model)} --model but {len(args.out)} --out")
             t = time.time()
-            results = run_split(args.model, ds, args.cameras, limit=args.limit, every=args.every)
-            drops = dropped_camera_masks(len(ds), args.cameras, args.every, len(results[0][0]))
+            clips = clip_ids(ds) if args.lose == "clip" else None
+            results = run_split(args.model, ds, args.cameras, limit=args.limit, every=args.every,
+                                clips=clips)
+            drops = dropped_camera_masks(len(ds), args.cameras, args.every, len(results[0][0]),
+                                         clips)
             for m, out, (markers, joints, _) in zip(args.model, args.out, results):
                 write_predictions(out, markers, joints, {"model": str(m), "dataset": str(args.dataset),
-                                                         "cameras": args.cameras, "every": args.every,
+                                                         "cameras": args.cameras, "lose": args.lose,
+                                                         "every": args.every,
                                                          "seconds": time.time() - t}, drops)
                 print(f"{out}: {len(markers)} samples in {time.time() - t:.0f} s")
         else:

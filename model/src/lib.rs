@@ -116,7 +116,9 @@ pub struct KernelReport {
 /// for that transition run it tens of times slower: 685 ms for both views on session 41's
 /// Zen 3 under KVM against 15.9 ms in fp32, and 61.8 ms with the kernel's eight legacy
 /// `movq`/`movd` written in their VEX form (a local build, not shipped: model/README.md,
-/// docs/benchmarks.md).
+/// docs/benchmarks.md). tract-linalg 0.23.12 fixes that load, but tract-onnx 0.23.12 needs
+/// a tract-extra 0.23.12 that the registry does not have (model/README.md): when the
+/// upgrade lands, this kernel is no longer known to be slow.
 pub const SSE_AVX_MIXING_KERNEL: &str = "avx2_mmm_i32_8x8";
 
 /// The warning to print when one model run at load time exceeds the frame budget, naming

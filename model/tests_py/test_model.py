@@ -425,6 +425,27 @@ class Training(unittest.TestCase):
         masks = dropped_camera_masks(40, 3, 4, 10)
         self.assertEqual(masks.dtype, np.uint8)
         self.assertEqual(masks.tolist(), [1 << drops[i][0] for i in range(0, 40, 4)])
+        # Per clip: every sample of a clip loses the same camera, drawn per clip.
+        clips = np.repeat([7, 3, 9, 1, 5], 8)
+        per_clip = camera_drops(40, 3, clips=clips)
+        for c in np.unique(clips):
+            self.assertEqual(len({per_clip[i] for i in np.flatnonzero(clips == c)}), 1)
+        self.assertGreater(len(set(per_clip)), 1)
+        self.assertEqual(per_clip, camera_drops(40, 3, clips=clips))
+        clip_masks = dropped_camera_masks(40, 3, 4, 10, clips)
+        self.assertEqual(clip_masks.tolist(), [1 << per_clip[i][0] for i in range(0, 40, 4)])
+        with self.assertRaisesRegex(DataError, "clip ids: 39 for 40 samples"):
+            camera_drops(40, 3, clips=clips[:39])
+        from democap_model.predict import clip_ids
+        with tempfile.TemporaryDirectory() as t:
+            ds = Dataset(write_split(t))
+            with self.assertRaisesRegex(DataError, "sample_clip.npy: missing"):
+                clip_ids(ds)
+            np.save(ds.dir / "sample_clip.npy", np.zeros(len(ds) + 1, np.int32))
+            with self.assertRaisesRegex(DataError, "one per sample"):
+                clip_ids(ds)
+            np.save(ds.dir / "sample_clip.npy", np.arange(len(ds), dtype=np.int32))
+            self.assertEqual(clip_ids(ds).tolist(), list(range(len(ds))))
         two = dropped_camera_masks(40, 2, 1, 40)
         self.assertTrue(all(bin(int(m)).count("1") == 2 for m in two))
         self.assertIsNone(dropped_camera_masks(40, 4, 1, 40))

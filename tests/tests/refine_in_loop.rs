@@ -175,6 +175,51 @@ fn each_marker_and_joint_is_sent_with_its_chance_of_being_within_50_mm() {
 }
 
 #[test]
+fn a_camera_unplugged_for_a_while_is_refined_as_lost_and_not_before() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let solve = |sim_fault: Vec<String>| {
+        let (port, receiver) = receive(|_| {});
+        let args = RunArgs {
+            frames: Some(150),
+            model: FP32_MODEL.into(),
+            // Short, so that the sets without camera 2 are not held back waiting for it.
+            set_deadline_ms: Some(200.0),
+            udp: format!("127.0.0.1:{port}"),
+            http: "off".into(),
+            discovery: "off".into(),
+            sim_fault,
+            status_interval_secs: 60.0,
+            ..RunArgs::default()
+        };
+        let report = democap::run::run_with_report(&args).unwrap();
+        receiver.join().unwrap();
+        report
+    };
+    // All four cameras: never lost.
+    let whole = solve(Vec::new());
+    assert!(whole.solved >= 10, "{whole:?}");
+    assert_eq!(whole.sets_with_a_camera_lost, 0, "{whole:?}");
+    // Camera 2 unplugged after 30 frames for 3 s: its sets come without it, and after
+    // `camera_lost_sets` (10) of them the refinement takes it as lost, until it is back.
+    let unplugged = solve(vec!["cam2:unplug@30+3000".into()]);
+    println!(
+        "{} of {} solved sets refined with a camera lost ({} of {} without the unplug)",
+        unplugged.sets_with_a_camera_lost,
+        unplugged.solved,
+        whole.sets_with_a_camera_lost,
+        whole.solved
+    );
+    assert!(unplugged.solved >= 10, "{unplugged:?}");
+    assert!(
+        unplugged.sets_with_a_camera_lost > 0
+            && unplugged.sets_with_a_camera_lost < unplugged.solved,
+        "{} of {} solved sets refined with a camera lost",
+        unplugged.sets_with_a_camera_lost,
+        unplugged.solved
+    );
+}
+
+#[test]
 fn the_config_file_turns_it_off_or_sets_it_and_a_flag_given_wins() {
     let dir = std::env::temp_dir().join(format!("democap-refine-cfg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

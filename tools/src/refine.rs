@@ -78,6 +78,8 @@ pub struct RefineTotals {
     pub segments_with_rays: u64,
     pub segment_dropped: u64,
     pub subject_taught: u64,
+    /// Frame sets refined with a camera lost (`camera_lost_sets`).
+    pub camera_lost: u64,
     pub overflowed: u64,
 }
 
@@ -134,6 +136,7 @@ pub fn refine_predictions_from(
         totals.segments_with_rays += u64::from(s.stats.segments_with_rays);
         totals.segment_dropped += u64::from(s.stats.segment_dropped);
         totals.subject_taught += u64::from(s.stats.subject_taught);
+        totals.camera_lost += u64::from(s.stats.camera_lost);
         totals.triangulated += u64::from(s.stats.triangulated);
         totals.single_camera += u64::from(s.stats.single_camera);
         totals.labelled += u64::from(s.stats.labelled);

@@ -162,7 +162,7 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
     );
 
     // With every camera but one removed there is nothing to triangulate, and without the
-    // near single-camera points nothing moves.
+    // near single-camera points (with cameras lost, too) nothing moves.
     let only_camera_0 = vec![0b1110u8; truth.len()];
     let (same, totals) = refine_predictions(
         &truth,
@@ -171,19 +171,30 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
         &centres,
         RefineConfig {
             single_camera_sigma_max_mm: 0.0,
+            single_camera_sigma_max_lost_mm: 0.0,
             ..RefineConfig::default()
         },
     )
     .unwrap();
     assert_eq!((totals.triangulated, totals.single_camera), (0, 0));
+    // Cameras 1-3 silent from the first sample on: lost from the tenth of each run of
+    // following samples (`camera_lost_sets`).
+    assert!(totals.camera_lost > 0, "{totals:?}");
     assert_eq!(same.markers, pred.markers);
     assert_eq!(same.joints, pred.joints);
+    // At the usual cap: with three cameras lost the wider one (`camera_lost_sets`) takes
+    // points up to 100 mm off along their rays, more than this stand-in model is off (it
+    // was chosen for one lost camera of four, on val: model/README.md, "A lost camera";
+    // the core's unit test covers the switch).
     let (near, totals) = refine_predictions(
         &truth,
         &pred,
         Some(&only_camera_0),
         &centres,
-        RefineConfig::default(),
+        RefineConfig {
+            camera_lost_sets: 0,
+            ..RefineConfig::default()
+        },
     )
     .unwrap();
     let alone = evaluate("camera 0 alone", &truth, &near).unwrap();

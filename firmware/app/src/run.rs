@@ -259,6 +259,8 @@ struct EmitStats {
     measured_markers: u64,
     /// Of those, the ones on a camera's own point near it.
     single_camera_markers: u64,
+    /// Solved sets the refinement refined with a camera of the rig lost.
+    camera_lost_sets: u64,
     /// Body segments the refinement fitted to measured markers, summed over the solved sets.
     fitted_segments: u64,
     /// Segment fits that taught the subject calibration, summed over the solved sets.
@@ -297,6 +299,7 @@ impl Default for EmitStats {
             error_frames: 0,
             measured_markers: 0,
             single_camera_markers: 0,
+            camera_lost_sets: 0,
             fitted_segments: 0,
             subject_taught: 0,
             judged_sets: 0,
@@ -349,6 +352,9 @@ pub struct RunReport {
     pub measured_markers_per_set: f64,
     /// Of those, the ones on a camera's own point near it.
     pub single_camera_markers_per_set: f64,
+    /// Solved sets refined with a camera of the rig lost (silent for `[refine]
+    /// camera_lost_sets` sets: the near single-camera points then reach further).
+    pub sets_with_a_camera_lost: u64,
     /// Mean number of body segments per solved set the refinement fitted to measured
     /// markers (0 with `--no-refine`).
     pub segments_per_set: f64,
@@ -828,6 +834,7 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
                 st.model_nanos += model_nanos;
                 st.measured_markers += u64::from(solver.last_refine.labelled);
                 st.single_camera_markers += u64::from(solver.last_refine.labelled_single_camera);
+                st.camera_lost_sets += u64::from(solver.last_refine.camera_lost);
                 st.fitted_segments += u64::from(solver.last_refine.segments);
                 st.subject_taught += u64::from(solver.last_refine.subject_taught);
                 if solver.refiner.is_some() {
@@ -2041,6 +2048,7 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 joint_error_mm: st.joint_error_mm_sum / st.error_frames.max(1) as f64,
                 measured_markers_per_set: st.per_solved(st.measured_markers),
                 single_camera_markers_per_set: st.per_solved(st.single_camera_markers),
+                sets_with_a_camera_lost: st.camera_lost_sets,
                 segments_per_set: st.per_solved(st.fitted_segments),
                 mean_joint_confidence: if st.judged_sets == 0 {
                     f64::NAN

@@ -90,8 +90,9 @@
 //! 13. **Judge** each joint and marker: its evidence cell is what placed it (for a marker,
 //!     two cameras' rays, one camera's ray, its segment's fit, or only the model and the
 //!     field: [`Placement`]; for a joint, how many segment fits), how much the labelled
-//!     markers near it on the body weigh ([`EVIDENCE_WEIGHT_EDGES`]) and how many markers
-//!     the whole frame set labelled ([`EVIDENCE_LABELLED_EDGES`]), and its confidence
+//!     markers near it on the body weigh ([`EVIDENCE_WEIGHT_EDGES`]), how many markers
+//!     the whole frame set labelled ([`EVIDENCE_LABELLED_EDGES`]) and whether a camera is
+//!     lost (`camera_lost_sets`), and its confidence
 //!     ([`Refiner::joint_confidence`], [`Refiner::marker_confidence`]) the share of the
 //!     training split's joints or markers in that cell that ended within 50 mm of the truth
 //!     ([`JOINT_CONFIDENCE`], [`MARKER_CONFIDENCE`], counted by `democap-eval
@@ -232,6 +233,16 @@ pub struct RefineConfig {
     /// A single-camera point no pair took whose depth error (standard deviation) is at
     /// most this joins the triangulated points as one measured marker (0: off), mm.
     pub single_camera_sigma_max_mm: f32,
+    /// **A lost camera** (step 1): when a camera of the rig (every camera that has had a
+    /// centre in some frame set) has given no cloud point of its own (seen by it alone) for
+    /// this many frame sets in a row (0: never), the near single-camera
+    /// points' cap is `single_camera_sigma_max_lost_mm` instead: the side of the body
+    /// that camera saw is now seen by one camera, and the tracks from two no longer come.
+    /// A camera missing from a few sets (a late frame) does not count.
+    pub camera_lost_sets: u16,
+    /// The cap on a near single-camera point's depth error while a camera is lost, mm (0:
+    /// no single-camera points then).
+    pub single_camera_sigma_max_lost_mm: f32,
     /// Rounds of each segment fit that take its markers measured on one camera's ray (near
     /// single-camera points; with `segment_rays`, ray-tracked markers) as rays, not points:
     /// each round moves them along their rays to their places in the last fit and fits
@@ -322,6 +333,8 @@ impl Default for RefineConfig {
             segment_hinge_sigma_mm: 10.0,
             segment_hinge_min_rays: 2,
             single_camera_sigma_max_mm: 50.0,
+            camera_lost_sets: 10,
+            single_camera_sigma_max_lost_mm: 100.0,
             segment_fit_ray_rounds: 5,
             segment_fit_ray_sigma_mm: 5.0,
             subject_min_markers: 3,
@@ -409,6 +422,10 @@ impl RefineConfig {
                 "single_camera_sigma_max_mm",
                 self.single_camera_sigma_max_mm,
             ),
+            (
+                "single_camera_sigma_max_lost_mm",
+                self.single_camera_sigma_max_lost_mm,
+            ),
             ("joint_model_sigma_mm", self.joint_model_sigma_mm),
             ("limb_filter_process_mm", self.limb_filter_process_mm),
             ("limb_filter_marker_weight", self.limb_filter_marker_weight),
@@ -460,6 +477,8 @@ pub struct RefineStats {
     pub subject_taught: u16,
     /// Triangulation candidates or points left out for lack of room.
     pub overflowed: u32,
+    /// A camera of the rig has given no point of its own for `camera_lost_sets` frame sets.
+    pub camera_lost: bool,
 }
 
 /// A measured marker: the meeting point of two cameras' rays, or a single camera's point
@@ -516,6 +535,14 @@ pub struct Refiner {
     single_cloud: [u16; MAX_TRIANGULATED],
     /// The single-camera points left unlabelled have been handed back to the ray steps.
     singles_released: bool,
+    /// Per camera id: the frame sets in a row in which that camera of the rig gave no
+    /// cloud point of its own (`camera_lost_sets`).
+    camera_silent_sets: [u16; MAX_CAMERAS],
+    /// The rig: the cameras that have had a centre in some frame set so far (a lost camera
+    /// gives no frame, so no centre, in the sets it misses).
+    rig_cameras: u8,
+    /// Some camera of the rig has been silent for `camera_lost_sets` sets.
+    camera_lost: bool,
     /// Per marker: its place in its segment's template for this subject (the training
     /// split's [`MARKER_TEMPLATE_MM`] until fits teach it; `subject_min_markers`), and how
     /// many fits taught it.
@@ -552,8 +579,11 @@ pub const EVIDENCE_WEIGHT_BINS: usize = EVIDENCE_WEIGHT_EDGES.len() + 1;
 /// Step 13's frame bins: the markers labelled in the whole frame set, at these edges (how
 /// much of the body the cameras measured at all).
 pub const EVIDENCE_LABELLED_EDGES: [u16; 3] = [10, 20, 30];
-/// Frame bins: one more than the edges.
-pub const EVIDENCE_FRAME_BINS: usize = EVIDENCE_LABELLED_EDGES.len() + 1;
+/// Labelled bins: one more than the edges.
+pub const EVIDENCE_LABELLED_BINS: usize = EVIDENCE_LABELLED_EDGES.len() + 1;
+/// Frame bins: the labelled bin, and the same again while a camera is lost
+/// (`camera_lost_sets`; the near single-camera points then reach further).
+pub const EVIDENCE_FRAME_BINS: usize = 2 * EVIDENCE_LABELLED_BINS;
 /// A joint's evidence cells within a frame bin: the segment fits that placed it (none, one,
 /// two or more) by weight bin.
 const JOINT_CELLS_PER_FRAME_BIN: usize = 3 * EVIDENCE_WEIGHT_BINS;
@@ -924,6 +954,9 @@ impl Refiner {
             first_single: 0,
             single_cloud: [0; MAX_TRIANGULATED],
             singles_released: false,
+            camera_silent_sets: [0; MAX_CAMERAS],
+            rig_cameras: 0,
+            camera_lost: false,
             subject_mm: MARKER_TEMPLATE_MM.map(Vec3::from),
             subject_fits: [0; MARKER_COUNT],
             limbs: [LimbTrack::default(); LIMB_JOINTS.len()],
@@ -1074,7 +1107,8 @@ impl Refiner {
         let frame_bin = EVIDENCE_LABELLED_EDGES
             .iter()
             .take_while(|e| labelled >= **e)
-            .count();
+            .count()
+            + usize::from(self.camera_lost) * EVIDENCE_LABELLED_BINS;
         for (j, distances) in JOINT_MARKER_MM.iter().enumerate() {
             let fits = self.placing_fits(j, fitted).count().min(2);
             let weight: f32 = self.labelled_weights(distances).map(|(_, _, w)| w).sum();
@@ -1138,6 +1172,44 @@ impl Refiner {
     fn depth_sigma_mm(&self, distance_mm: f32) -> f32 {
         let m = distance_mm / 1000.0;
         self.config.depth_sigma_at_1m_mm * m * m + self.config.depth_sigma_floor_mm
+    }
+
+    /// Counts, per camera of the rig (every camera that has had a centre so far), the frame
+    /// sets in a row in which it gave no point of its own (seen by it alone) in `cloud`,
+    /// with or without a centre in them; a camera silent for `camera_lost_sets` sets is lost
+    /// ([`Self::camera_lost`]) until it gives a point again.
+    fn count_silent_cameras(
+        &mut self,
+        cloud: &[CloudPoint],
+        camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+    ) {
+        // A camera's own points: most of a live camera's are (its rays); a point fused from
+        // several cameras' does not show that each of them still gives points.
+        let seen = cloud
+            .iter()
+            .filter(|p| p.camera_mask.count_ones() == 1)
+            .fold(0u8, |m, p| m | p.camera_mask);
+        for (c, centre) in camera_centres_world_mm.iter().enumerate() {
+            if centre.is_some() {
+                self.rig_cameras |= 1 << c;
+            }
+        }
+        let need = self.config.camera_lost_sets;
+        let mut lost = false;
+        for (c, silent) in self.camera_silent_sets.iter_mut().enumerate() {
+            if self.rig_cameras & (1 << c) == 0 || seen & (1 << c) != 0 {
+                *silent = 0;
+                continue;
+            }
+            *silent = silent.saturating_add(1);
+            lost |= need > 0 && *silent >= need;
+        }
+        self.camera_lost = lost;
+    }
+
+    /// Whether the last refinement found a camera of the rig lost (`camera_lost_sets`).
+    pub fn camera_lost(&self) -> bool {
+        self.camera_lost
     }
 
     /// Step 1: the meeting points of pairs of rays (`camera_centres_world_mm[c]` is camera
@@ -1215,7 +1287,12 @@ impl Refiner {
         }
         self.first_single = self.triangulated.len();
         self.singles_released = false;
-        if self.config.single_camera_sigma_max_mm > 0.0 {
+        let cap_mm = if self.camera_lost {
+            self.config.single_camera_sigma_max_lost_mm
+        } else {
+            self.config.single_camera_sigma_max_mm
+        };
+        if cap_mm > 0.0 {
             for (k, p) in cloud[..n].iter().enumerate() {
                 if self.used[k] {
                     continue;
@@ -1223,7 +1300,7 @@ impl Refiner {
                 let Some((_, _, _, measured)) = ray(p) else {
                     continue;
                 };
-                if self.depth_sigma_mm(measured) > self.config.single_camera_sigma_max_mm {
+                if self.depth_sigma_mm(measured) > cap_mm {
                     continue;
                 }
                 let index = self.triangulated.len();
@@ -1259,7 +1336,9 @@ impl Refiner {
         if !follows_previous {
             self.forget();
         }
+        self.count_silent_cameras(cloud, camera_centres_world_mm);
         let mut stats = self.triangulate(cloud, camera_centres_world_mm);
+        stats.camera_lost = self.camera_lost;
         self.label = [None; MARKER_COUNT];
         self.fixed = [false; MARKER_COUNT];
         self.ray_mask = [0; MARKER_COUNT];
@@ -2332,6 +2411,77 @@ mod tests {
         missing[1] = None;
         let cloud = [seen(0, a, 0.0), seen(1, a, 0.0)];
         assert_eq!(r.triangulate(&cloud, &missing).triangulated, 0);
+    }
+
+    #[test]
+    fn a_camera_silent_for_camera_lost_sets_sets_widens_the_near_single_camera_cap() {
+        // Camera 0's point 1.97 m away: a depth error of 70 mm, over the 50 mm cap and
+        // under the 100 mm one of a lost camera. Cameras 1 and 2 give points too far to
+        // count either way (128 and 147 mm); camera 3 gives none of its own.
+        let far0 = seen(0, Vec3::new(0.0, 1000.0, 200.0), 0.0);
+        let far1 = seen(1, Vec3::new(-600.0, 1000.0, 0.0), 0.0);
+        let far2 = seen(2, Vec3::new(0.0, 1000.0, 800.0), 0.0);
+        let own3 = seen(3, Vec3::new(600.0, 1000.0, 0.0), 0.0);
+        // A point fused from cameras 1 and 3 is not camera 3's own.
+        let fused = CloudPoint {
+            camera_mask: 0b1010,
+            ..seen(1, Vec3::new(-500.0, 900.0, 100.0), 0.0)
+        };
+        let run = |r: &mut Refiner, cloud: &[CloudPoint]| {
+            let mut markers = [Vec3::new(0.0, 1000.0, 0.0); MARKER_COUNT];
+            let mut joints = [Vec3::new(0.0, 1000.0, 0.0); JOINT_COUNT];
+            r.refine(cloud, &centres(), &mut markers, &mut joints, true)
+        };
+        let config = RefineConfig::default();
+        assert_eq!(config.camera_lost_sets, 10);
+        let mut r = Refiner::new(config);
+        let without3 = [far0, far1, far2, fused];
+        for set in 1..10 {
+            let s = run(&mut r, &without3);
+            assert_eq!((s.single_camera, s.camera_lost), (0, false), "set {set}");
+        }
+        // The tenth set without camera 3: it is lost, and the far point counts.
+        let s = run(&mut r, &without3);
+        assert_eq!((s.single_camera, s.camera_lost), (1, true));
+        assert!(r.camera_lost());
+        let s = run(&mut r, &without3);
+        assert_eq!((s.single_camera, s.camera_lost), (1, true));
+        // Camera 3 back with one point of its own: the 50 mm cap again, and a new count.
+        let s = run(&mut r, &[far0, far1, far2, own3]);
+        assert_eq!((s.single_camera, s.camera_lost), (0, false));
+        for _ in 1..10 {
+            assert!(!run(&mut r, &without3).camera_lost);
+        }
+        assert!(run(&mut r, &without3).camera_lost);
+        // Camera 3 gone from the frame sets (no frame, so no centre) is lost all the same.
+        let mut three = centres();
+        three[3] = None;
+        let mut r = Refiner::new(RefineConfig::default());
+        run(&mut r, &[far0, far1, far2, own3]);
+        for set in 1..=10 {
+            let mut markers = [Vec3::new(0.0, 1000.0, 0.0); MARKER_COUNT];
+            let mut joints = [Vec3::new(0.0, 1000.0, 0.0); JOINT_COUNT];
+            let s = r.refine(&without3, &three, &mut markers, &mut joints, true);
+            assert_eq!(s.camera_lost, set == 10, "set {set}");
+        }
+        // A camera that never had a centre is not the rig's: never lost. Nor with the
+        // count off.
+        let mut r = Refiner::new(RefineConfig {
+            camera_lost_sets: 0,
+            ..RefineConfig::default()
+        });
+        for _ in 0..20 {
+            assert_eq!(run(&mut r, &without3).single_camera, 0);
+        }
+        let mut three = centres();
+        three[3] = None;
+        let mut r = Refiner::new(RefineConfig::default());
+        for _ in 0..20 {
+            let mut markers = [Vec3::new(0.0, 1000.0, 0.0); MARKER_COUNT];
+            let mut joints = [Vec3::new(0.0, 1000.0, 0.0); JOINT_COUNT];
+            let s = r.refine(&without3, &three, &mut markers, &mut joints, true);
+            assert_eq!((s.single_camera, s.camera_lost), (0, false));
+        }
     }
 
     #[test]
