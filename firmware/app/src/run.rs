@@ -403,6 +403,16 @@ struct CalibrationState {
     grades: Vec<String>,
     /// False when a calibration is configured but its file does not exist yet.
     calibrated: bool,
+    /// The rig's cameras (bit c: camera id c): the calibration file's, with the ones on
+    /// the bus or simulated; a camera of the file missing from the start is one of them.
+    rig_cameras: u8,
+}
+
+/// The camera ids below 8 of `ids`, as bits.
+fn camera_bits(ids: impl IntoIterator<Item = u8>) -> u8 {
+    ids.into_iter()
+        .filter(|id| *id < 8)
+        .fold(0u8, |bits, id| bits | (1 << id))
 }
 
 /// The calibration at `path` over the rig's `nominal` cameras; without a path, the
@@ -420,6 +430,7 @@ fn load_calibration(
             summary: "simulated rig (exact poses)".into(),
             grades: Vec::new(),
             calibrated: true,
+            rig_cameras: camera_bits(nominal.iter().map(|m| m.id())),
         });
     };
     let text = match std::fs::read_to_string(path) {
@@ -434,6 +445,7 @@ fn load_calibration(
                 ),
                 grades: Vec::new(),
                 calibrated: false,
+                rig_cameras: camera_bits(nominal.iter().map(|m| m.id())),
             });
         }
         Err(e) => return Err(AppError::Input(format!("{}: {e}", path.display()))),
@@ -466,6 +478,12 @@ fn load_calibration(
         summary: format!("{} (made {})", path.display(), file.date),
         grades,
         calibrated: true,
+        rig_cameras: camera_bits(
+            nominal
+                .iter()
+                .map(|m| m.id())
+                .chain(file.camera.iter().map(|c| c.id)),
+        ),
     })
 }
 
@@ -1373,7 +1391,13 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         summary: mut calibration_summary,
         grades: mut calibration_grades,
         mut calibrated,
+        rig_cameras,
     } = load_calibration(args.calibration.as_deref(), &nominal_models, &serials)?;
+    // A camera of the calibration missing from the start is the rig's too: the refinement
+    // counts it silent from the first set (`[refine] camera_lost_sets`).
+    if let Some(r) = solver.as_mut().and_then(|s| s.refiner.as_mut()) {
+        r.add_rig_cameras(rig_cameras);
+    }
     if args.calibration.is_some() {
         eprintln!("democap: using calibration {calibration_summary}");
     }
@@ -2175,6 +2199,17 @@ mod tests {
         assert_eq!(camera_ids(Some(&path), &["A", "C", "D"]), [0, 2, 3]);
         // No file yet: the order on the bus.
         assert_eq!(camera_ids(None, &["C", "A"]), [0, 1]);
+        // The rig the refinement is told: B too, though it is not on the bus, so that it
+        // is counted lost from the start.
+        let on_bus: Vec<CameraModel> = [entry(0, "A"), entry(2, "C"), entry(3, "D")]
+            .iter()
+            .map(|e| e.model().unwrap())
+            .collect();
+        let serials = [(0, "A".into()), (2, "C".into()), (3, "D".into())];
+        let state = load_calibration(Some(&path), &on_bus, &serials).unwrap();
+        assert_eq!(state.rig_cameras, 0b1111);
+        let none = load_calibration(None, &on_bus, &serials).unwrap();
+        assert_eq!(none.rig_cameras, 0b1101);
         let _ = std::fs::remove_file(&path);
     }
 }

@@ -1212,6 +1212,13 @@ impl Refiner {
         self.camera_lost
     }
 
+    /// Makes the cameras `cameras` (bit c: camera id c) the rig's from now on, though they
+    /// have had no centre yet: one that is in the calibration but missing from the start is
+    /// counted silent from the first frame set, and lost after `camera_lost_sets`.
+    pub fn add_rig_cameras(&mut self, cameras: u8) {
+        self.rig_cameras |= cameras;
+    }
+
     /// Step 1: the meeting points of pairs of rays (`camera_centres_world_mm[c]` is camera
     /// `c`'s centre; points of cameras without one take no part).
     pub fn triangulate(
@@ -2464,8 +2471,18 @@ mod tests {
             let s = r.refine(&without3, &three, &mut markers, &mut joints, true);
             assert_eq!(s.camera_lost, set == 10, "set {set}");
         }
-        // A camera that never had a centre is not the rig's: never lost. Nor with the
-        // count off.
+        // Camera 3 missing from the start, but named the rig's (the calibration's): lost
+        // after ten sets all the same.
+        let mut r = Refiner::new(RefineConfig::default());
+        r.add_rig_cameras(1 << 3);
+        for set in 1..=10 {
+            let mut markers = [Vec3::new(0.0, 1000.0, 0.0); MARKER_COUNT];
+            let mut joints = [Vec3::new(0.0, 1000.0, 0.0); JOINT_COUNT];
+            let s = r.refine(&without3, &three, &mut markers, &mut joints, true);
+            assert_eq!(s.camera_lost, set == 10, "set {set}");
+        }
+        // A camera that never had a centre, nor was named, is not the rig's: never lost. Nor
+        // with the count off.
         let mut r = Refiner::new(RefineConfig {
             camera_lost_sets: 0,
             ..RefineConfig::default()
