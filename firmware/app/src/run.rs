@@ -424,13 +424,14 @@ fn load_calibration(
     nominal: &[CameraModel],
     serials: &[(u8, String)],
 ) -> Result<CalibrationState, AppError> {
+    let nominal_cameras = camera_bits(nominal.iter().map(|m| m.id()));
     let Some(path) = path else {
         return Ok(CalibrationState {
             models: nominal.to_vec(),
             summary: "simulated rig (exact poses)".into(),
             grades: Vec::new(),
             calibrated: true,
-            rig_cameras: camera_bits(nominal.iter().map(|m| m.id())),
+            rig_cameras: nominal_cameras,
         });
     };
     let text = match std::fs::read_to_string(path) {
@@ -445,7 +446,7 @@ fn load_calibration(
                 ),
                 grades: Vec::new(),
                 calibrated: false,
-                rig_cameras: camera_bits(nominal.iter().map(|m| m.id())),
+                rig_cameras: nominal_cameras,
             });
         }
         Err(e) => return Err(AppError::Input(format!("{}: {e}", path.display()))),
@@ -478,12 +479,7 @@ fn load_calibration(
         summary: format!("{} (made {})", path.display(), file.date),
         grades,
         calibrated: true,
-        rig_cameras: camera_bits(
-            nominal
-                .iter()
-                .map(|m| m.id())
-                .chain(file.camera.iter().map(|c| c.id)),
-        ),
+        rig_cameras: nominal_cameras | camera_bits(file.camera.iter().map(|c| c.id)),
     })
 }
 

@@ -2434,11 +2434,13 @@ mod tests {
             camera_mask: 0b1010,
             ..seen(1, Vec3::new(-500.0, 900.0, 100.0), 0.0)
         };
-        let run = |r: &mut Refiner, cloud: &[CloudPoint]| {
-            let mut markers = [Vec3::new(0.0, 1000.0, 0.0); MARKER_COUNT];
-            let mut joints = [Vec3::new(0.0, 1000.0, 0.0); JOINT_COUNT];
-            r.refine(cloud, &centres(), &mut markers, &mut joints, true)
-        };
+        let refine_with =
+            |r: &mut Refiner, cloud: &[CloudPoint], centres_now: &[Option<Vec3>; MAX_CAMERAS]| {
+                let mut markers = [Vec3::new(0.0, 1000.0, 0.0); MARKER_COUNT];
+                let mut joints = [Vec3::new(0.0, 1000.0, 0.0); JOINT_COUNT];
+                r.refine(cloud, centres_now, &mut markers, &mut joints, true)
+            };
+        let run = |r: &mut Refiner, cloud: &[CloudPoint]| refine_with(r, cloud, &centres());
         let config = RefineConfig::default();
         assert_eq!(config.camera_lost_sets, 10);
         let mut r = Refiner::new(config);
@@ -2466,9 +2468,7 @@ mod tests {
         let mut r = Refiner::new(RefineConfig::default());
         run(&mut r, &[far0, far1, far2, own3]);
         for set in 1..=10 {
-            let mut markers = [Vec3::new(0.0, 1000.0, 0.0); MARKER_COUNT];
-            let mut joints = [Vec3::new(0.0, 1000.0, 0.0); JOINT_COUNT];
-            let s = r.refine(&without3, &three, &mut markers, &mut joints, true);
+            let s = refine_with(&mut r, &without3, &three);
             assert_eq!(s.camera_lost, set == 10, "set {set}");
         }
         // Camera 3 missing from the start, but named the rig's (the calibration's): lost
@@ -2476,9 +2476,7 @@ mod tests {
         let mut r = Refiner::new(RefineConfig::default());
         r.add_rig_cameras(1 << 3);
         for set in 1..=10 {
-            let mut markers = [Vec3::new(0.0, 1000.0, 0.0); MARKER_COUNT];
-            let mut joints = [Vec3::new(0.0, 1000.0, 0.0); JOINT_COUNT];
-            let s = r.refine(&without3, &three, &mut markers, &mut joints, true);
+            let s = refine_with(&mut r, &without3, &three);
             assert_eq!(s.camera_lost, set == 10, "set {set}");
         }
         // A camera that never had a centre, nor was named, is not the rig's: never lost. Nor
@@ -2490,13 +2488,9 @@ mod tests {
         for _ in 0..20 {
             assert_eq!(run(&mut r, &without3).single_camera, 0);
         }
-        let mut three = centres();
-        three[3] = None;
         let mut r = Refiner::new(RefineConfig::default());
         for _ in 0..20 {
-            let mut markers = [Vec3::new(0.0, 1000.0, 0.0); MARKER_COUNT];
-            let mut joints = [Vec3::new(0.0, 1000.0, 0.0); JOINT_COUNT];
-            let s = r.refine(&without3, &three, &mut markers, &mut joints, true);
+            let s = refine_with(&mut r, &without3, &three);
             assert_eq!((s.single_camera, s.camera_lost), (0, false));
         }
     }
