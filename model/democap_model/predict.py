@@ -19,6 +19,7 @@ Also writes the fixtures the Rust tract check compares against (`fixtures` subco
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import pathlib
 import sys
@@ -236,6 +237,12 @@ def clip_ids(ds: Dataset):
     return clips
 
 
+def file_sha256(path: pathlib.Path) -> str:
+    """The file's SHA-256 (hex), recorded in `meta.json` so that what is counted on the
+    predictions (democap-eval confidence-tables) can name the model that made them."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def write_predictions(out: pathlib.Path, markers, joints, meta: dict, dropped=None):
     """A model with no marker output (pose-only) writes no marker file: democap-eval then
     reports its marker metrics as absent, not as every marker missed. `dropped`
@@ -316,7 +323,9 @@ def main(argv=None):
             drops = dropped_camera_masks(len(ds), args.cameras, args.every, len(results[0][0]),
                                          clips)
             for m, out, (markers, joints, _) in zip(args.model, args.out, results):
-                write_predictions(out, markers, joints, {"model": str(m), "dataset": str(args.dataset),
+                write_predictions(out, markers, joints, {"model": str(m),
+                                                         "model_sha256": file_sha256(m),
+                                                         "dataset": str(args.dataset),
                                                          "cameras": args.cameras, "lose": args.lose,
                                                          "every": args.every,
                                                          "seconds": time.time() - t}, drops)

@@ -307,3 +307,17 @@ fn a_missing_corrupt_or_wrong_model_is_refused_by_name() {
     assert!(matches!(e, ModelError::Run { .. }), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The refinement's confidence tables (`democap_core::refine::{JOINT,MARKER}_CONFIDENCE`) are counted on the
+/// shipped int8 model's predictions of the training split: a new model must be shipped with
+/// a new count (model/README.md, "Confidence"), or its confidences are some other model's.
+#[test]
+fn the_confidence_tables_were_counted_on_the_shipped_int8_model() {
+    let shipped = sha256_hex(&std::fs::read(root().join("democap-int8.onnx")).unwrap());
+    assert_eq!(
+        democap_core::refine::COUNTED_ON_MODEL_SHA256,
+        shipped,
+        "the confidence tables were counted on another model's predictions: count them again \
+         on this model's (democap-eval confidence-tables, model/README.md \"Confidence\")"
+    );
+}

@@ -5,6 +5,7 @@ resumes where it stopped.
 Run: .venv/bin/python -m unittest discover -s model/tests_py -v   (from the repository root)
 """
 
+import hashlib
 import json
 import math
 import pathlib
@@ -385,6 +386,10 @@ class Training(unittest.TestCase):
             self.assertEqual(joints.shape, (4, 19, 3))
             self.assertEqual(markers.shape, (4, 53, 3))
             self.assertTrue(np.isfinite(joints).all())
+            # The meta names the model file by its bytes, for what is counted on them.
+            meta = json.loads((pred_dir / "meta.json").read_text())
+            self.assertEqual(meta["model_sha256"],
+                             hashlib.sha256((out / "best.pt").read_bytes()).hexdigest())
             # The rows are those samples: the same as predicting them one by one.
             views, _, scale, offset, _ = ds.render_samples(np.array([6]))
             with torch.no_grad():

@@ -3,7 +3,7 @@
 //! is scored by the same eval as the model (model/README.md, "Refinement with the cameras'
 //! rays").
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use democap_core::body::{JOINT_COUNT, MARKER_COUNT};
 use democap_core::fuse::CloudPoint;
@@ -62,6 +62,56 @@ pub fn dropped_cameras(dir: &Path, samples: usize) -> Result<Option<Vec<u8>>, St
         ));
     }
     Ok(Some(masks))
+}
+
+/// The SHA-256 (hex) of the model file that made the predictions in `dir`, as
+/// `democap_model.predict` records it in `meta.json` (`model_sha256`). What is counted on the
+/// predictions names the model by it, so that a test can tell when the shipped model changed
+/// and the count did not.
+pub fn predictions_model_sha256(dir: &Path) -> Result<String, String> {
+    let meta_path = dir.join("meta.json");
+    let text =
+        std::fs::read_to_string(&meta_path).map_err(|e| format!("{}: {e}", meta_path.display()))?;
+    let meta: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", meta_path.display()))?;
+    match meta["model_sha256"].as_str() {
+        Some(hex) if hex.len() == 64 && hex.bytes().all(|b| b.is_ascii_hexdigit()) => {
+            Ok(hex.to_ascii_lowercase())
+        }
+        Some(other) => Err(format!(
+            "{}: model_sha256 {other:?} is not a SHA-256 (64 hex digits)",
+            meta_path.display()
+        )),
+        None => Err(format!(
+            "{}: no model_sha256 naming the model that made these predictions (predict them \
+             again with the current democap_model.predict)",
+            meta_path.display()
+        )),
+    }
+}
+
+/// The one model that made every predictions folder of `dirs`
+/// ([`predictions_model_sha256`]): what is counted on several runs is one model's.
+pub fn one_model_sha256(dirs: &[PathBuf]) -> Result<String, String> {
+    let mut first: Option<(String, &PathBuf)> = None;
+    for dir in dirs {
+        let sha = predictions_model_sha256(dir)?;
+        match &first {
+            Some((model, first_dir)) if *model != sha => {
+                return Err(format!(
+                    "{} were made by model {sha}, {} by model {model}: count one model's \
+                     predictions",
+                    dir.display(),
+                    first_dir.display()
+                ));
+            }
+            Some(_) => {}
+            None => first = Some((sha, dir)),
+        }
+    }
+    first
+        .map(|(sha, _)| sha)
+        .ok_or_else(|| "no predictions to count".to_string())
 }
 
 /// Totals over a split.
@@ -347,8 +397,9 @@ pub fn confidence_tables(
 }
 
 /// The Rust source of `firmware/core/src/refine/confidence.rs` for `t`; `how` is the command
-/// that made it.
-pub fn confidence_source(t: &ConfidenceTables, how: &str) -> String {
+/// that made it, `model_sha256` the model file that made the predictions it counted
+/// ([`predictions_model_sha256`]).
+pub fn confidence_source(t: &ConfidenceTables, how: &str, model_sha256: &str) -> String {
     fn rows<const C: usize>(rates: &[[u8; C]]) -> String {
         rates
             .iter()
@@ -374,6 +425,10 @@ pub fn confidence_source(t: &ConfidenceTables, how: &str) -> String {
          \n\
          use super::{{JOINT_EVIDENCE_CELLS, MARKER_EVIDENCE_CELLS}};\n\
          use crate::body::{{JOINT_COUNT, MARKER_COUNT}};\n\
+         \n\
+         /// The SHA-256 of the model file whose predictions were counted (their `meta.json`);\n\
+         /// `model/tests/tract_check.rs` checks it is the shipped int8 model's.\n\
+         pub const COUNTED_ON_MODEL_SHA256: &str =\n    \"{model_sha256}\";\n\
          \n\
          /// `JOINT_CONFIDENCE[joint][cell]`: the chance a joint in that evidence cell is within\n\
          /// 50 mm, 0..255 ([`super::JOINT_EVIDENCE_CELLS`]).\n\

@@ -115,6 +115,29 @@ fn baselines_score_as_expected() {
     oracle.save(&p).unwrap();
     let back = Predictions::load(&p).unwrap();
     assert_eq!(back.markers.unwrap().len(), test.len());
+    // democap-eval's report read by a reader that stopped (`| head`): no panic, success,
+    // and the file asked for is written in full.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let json = out.join("score.json");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_democap-eval"))
+        .args(["score", "--dataset"])
+        .arg(out.join("test"))
+        .arg("--predictions")
+        .arg(&p)
+        .arg("--json")
+        .arg(&json)
+        .stdout(writer)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        run.status.success() && !stderr.contains("panic"),
+        "{stderr}"
+    );
+    let scored: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(scored["samples"].as_u64(), Some(test.len() as u64));
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -14,8 +14,9 @@ use democap_tools::dataset::{DatasetOptions, Split, generate};
 use democap_tools::eval::{DatasetTruth, Predictions, evaluate};
 use democap_tools::refine::{
     CONFIDENCE_PRIOR_COUNTS, CONFIDENCE_RADIUS_MM, ConfidenceTables, DROPPED_CAMERAS, SubjectStart,
-    camera_centres, confidence_source, confidence_tables, dropped_cameras, refine_predictions,
-    refine_predictions_from, refine_tables, tables_source,
+    camera_centres, confidence_source, confidence_tables, dropped_cameras, one_model_sha256,
+    predictions_model_sha256, refine_predictions, refine_predictions_from, refine_tables,
+    tables_source,
 };
 use glam::Vec3;
 
@@ -371,10 +372,12 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
     assert_eq!(rates[0][5], (own5 * 255.0).round() as u8);
     assert_eq!(rates[1][5], (pooled5 * 255.0).round() as u8);
     assert_eq!(rates[1][7], (overall * 255.0).round() as u8);
-    let source = confidence_source(&conf, "test");
+    let sha = "0123456789abcdef".repeat(4);
+    let source = confidence_source(&conf, "test", &sha);
     assert!(
         source.contains("pub const JOINT_CONFIDENCE")
             && source.contains("pub const MARKER_CONFIDENCE")
+            && source.contains(&format!("COUNTED_ON_MODEL_SHA256: &str =\n    \"{sha}\";"))
     );
     // The refined predictions carry the shipped tables' confidences, and the score says
     // how well they came true.
@@ -470,6 +473,54 @@ fn what_refine_cannot_use_is_refused_by_name() {
     std::fs::remove_file(dir.join(DROPPED_CAMERAS)).unwrap();
     std::fs::write(dir.join("meta.json"), r#"{"cameras": 4, "every": 1}"#).unwrap();
     assert_eq!(dropped_cameras(&dir, truth.len()).unwrap(), None);
+    // The model that made them: refused by name when the meta does not say, or says
+    // something that is not a SHA-256; read (lower case) when it does.
+    let e = predictions_model_sha256(&dir).unwrap_err();
+    assert!(e.contains("meta.json") && e.contains("model_sha256"), "{e}");
+    std::fs::write(
+        dir.join("meta.json"),
+        r#"{"cameras": 4, "model_sha256": "c0ffee"}"#,
+    )
+    .unwrap();
+    let e = predictions_model_sha256(&dir).unwrap_err();
+    assert!(e.contains("c0ffee") && e.contains("64 hex"), "{e}");
+    let sha = "0123456789ABCDEF".repeat(4);
+    std::fs::write(
+        dir.join("meta.json"),
+        format!(r#"{{"cameras": 4, "model_sha256": "{sha}"}}"#),
+    )
+    .unwrap();
+    assert_eq!(
+        predictions_model_sha256(&dir).unwrap(),
+        sha.to_ascii_lowercase()
+    );
+    // Runs of one model count together; of two, they are refused with both named.
+    let other = out.join("pred-other");
+    std::fs::create_dir_all(&other).unwrap();
+    let write_sha = |d: &Path, sha: &str| {
+        std::fs::write(
+            d.join("meta.json"),
+            format!(r#"{{"model_sha256": "{sha}"}}"#),
+        )
+        .unwrap()
+    };
+    write_sha(&other, &sha.to_ascii_lowercase());
+    assert_eq!(
+        one_model_sha256(&[dir.clone(), other.clone()]).unwrap(),
+        sha.to_ascii_lowercase()
+    );
+    write_sha(&other, &"f".repeat(64));
+    let e = one_model_sha256(&[dir.clone(), other.clone()]).unwrap_err();
+    assert!(
+        e.contains("pred-other") && e.contains(&"f".repeat(64)) && e.contains("0123456789abcdef"),
+        "{e}"
+    );
+    assert!(one_model_sha256(&[]).is_err());
+    std::fs::remove_file(dir.join("meta.json")).unwrap();
+    let e = predictions_model_sha256(&dir).unwrap_err();
+    assert!(e.contains("meta.json"), "{e}");
+    let e = one_model_sha256(&[other.clone(), dir.clone()]).unwrap_err();
+    assert!(e.contains("pred/meta.json"), "{e}");
     // A bad configuration value is named.
     let bad = RefineConfig {
         field_scale_mm: 0.0,

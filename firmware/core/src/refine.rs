@@ -112,7 +112,7 @@ use crate::math::{exp, sqrt};
 mod confidence;
 mod segment;
 mod tables;
-pub use confidence::{JOINT_CONFIDENCE, MARKER_CONFIDENCE};
+pub use confidence::{COUNTED_ON_MODEL_SHA256, JOINT_CONFIDENCE, MARKER_CONFIDENCE};
 pub use segment::{SegmentJoint, Similarity, fit_similarity};
 pub use tables::{
     JOINT_MARKER_MM, MARKER_MARKER_MM, MARKER_SEGMENT, MARKER_TEMPLATE_MM, SEGMENT_JOINTS,

@@ -139,7 +139,7 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
             let pred = Predictions::load(&predictions).map_err(|e| (66, e))?;
             let report = evaluate(&name, &truth, &pred).map_err(|e| (65, e))?;
             let md = report_markdown(&report);
-            println!("{md}");
+            print_out(&md)?;
             write(&markdown, &md)?;
             let text = serde_json::to_string_pretty(&report).map_err(|e| (70, e.to_string()))?;
             write(&json, &text)?;
@@ -243,11 +243,13 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
         } => {
             use democap_tools::refine::{
                 camera_centres, confidence_source, confidence_tables, dropped_cameras,
+                one_model_sha256,
             };
             let rig_config = load_rig(rig.as_deref())?;
             let centres = camera_centres(&rig_config).map_err(|e| (65, e))?;
             let truth = DatasetTruth::load(&dataset).map_err(|e| (66, e))?;
             let mut loaded = Vec::new();
+            let model_sha256 = one_model_sha256(&predictions).map_err(|e| (65, e))?;
             for p in &predictions {
                 let pred = Predictions::load(p).map_err(|e| (66, e))?;
                 let dropped = dropped_cameras(p, truth.len()).map_err(|e| (65, e))?;
@@ -272,7 +274,7 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
                 rig.as_ref()
                     .map_or(String::new(), |r| format!(" --rig {}", r.display()))
             );
-            std::fs::write(&out, confidence_source(&tables, &how))
+            std::fs::write(&out, confidence_source(&tables, &how, &model_sha256))
                 .map_err(|e| (73, format!("{}: {e}", out.display())))?;
             eprintln!(
                 "wrote the refinement's confidence tables from {} samples to {}",
@@ -293,7 +295,7 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
                 parsed
                     .push(report_from_json(&v).map_err(|e| (65, format!("{}: {e}", p.display())))?);
             }
-            println!("{}", compare_markdown(&parsed));
+            print_out(&compare_markdown(&parsed))?;
         }
         Command::Baseline {
             kind,
@@ -365,6 +367,10 @@ fn report_from_json(v: &serde_json::Value) -> Result<Report, String> {
         joint_confidence: None,
         marker_confidence: None,
     })
+}
+
+fn print_out(text: &str) -> Result<(), (u8, String)> {
+    democap_tools::print_report(text).map_err(|e| (74, format!("stdout: {e}")))
 }
 
 fn main() -> ExitCode {

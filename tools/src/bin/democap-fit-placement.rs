@@ -30,7 +30,10 @@ fn main() -> ExitCode {
             return ExitCode::from(66);
         }
     };
-    println!("{}", report_markdown(&fits));
+    if let Err(e) = democap_tools::print_report(&report_markdown(&fits)) {
+        eprintln!("democap-fit-placement: stdout: {e}");
+        return ExitCode::from(74);
+    }
     if !args.dry_run {
         if let Err(e) = std::fs::write(&args.table, table_source(&fits)) {
             eprintln!("democap-fit-placement: {}: {e}", args.table.display());

@@ -8,6 +8,11 @@
 use super::{JOINT_EVIDENCE_CELLS, MARKER_EVIDENCE_CELLS};
 use crate::body::{JOINT_COUNT, MARKER_COUNT};
 
+/// The SHA-256 of the model file whose predictions were counted (their `meta.json`);
+/// `model/tests/tract_check.rs` checks it is the shipped int8 model's.
+pub const COUNTED_ON_MODEL_SHA256: &str =
+    "c06e6f432fab483495324ee65e1f427b089eb15d02fd0207db05e2de6846c2ec";
+
 /// `JOINT_CONFIDENCE[joint][cell]`: the chance a joint in that evidence cell is within
 /// 50 mm, 0..255 ([`super::JOINT_EVIDENCE_CELLS`]).
 #[rustfmt::skip]
