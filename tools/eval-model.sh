@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Scores the shipped models with the project's eval tool (docs/accuracy.md, model/README.md):
 # int8 and fp32 on Bandai val and test and on the SFU real-placement set, and int8 on test
-# with only 3 and 2 of the 4 cameras, and int8 on every 16th sample of the train split itself
+# with only 3 and 2 of the 4 cameras (drawn per sample, and lost for each whole clip as the
+# box meets a lost camera: `--lose clip`), and int8 on every 16th sample of the train split itself
 # (how well the model fits what it was trained on), each also after the box's refinement with
 # the cameras' rays. Needs the dataset splits in target/datasets (made by
 # democap-dataset). Writes predictions and JSON reports under target/eval/ and prints the
@@ -26,6 +27,9 @@ for cams in 3 2; do
     py split --dataset "../$DS/test" --cameras "$cams" --model democap-int8.onnx \
         --out "../$OUT/int8-test-${cams}cams" &
     pids+=($!)
+    py split --dataset "../$DS/test" --cameras "$cams" --lose clip --model democap-int8.onnx \
+        --out "../$OUT/int8-test-${cams}cams-clip" &
+    pids+=($!)
 done
 py split --dataset "../$DS/train" --every 16 --model democap-int8.onnx \
     --out "../$OUT/int8-train-every16" &
@@ -42,6 +46,10 @@ for cams in 3 2; do
     $EVAL score --dataset "$DS/test" --predictions "$OUT/int8-test-${cams}cams" \
         --name "int8, $cams of 4 cameras" --json "$OUT/int8-test-${cams}cams.json" >/dev/null
     reports+=("$OUT/int8-test-${cams}cams.json")
+    $EVAL score --dataset "$DS/test" --predictions "$OUT/int8-test-${cams}cams-clip" \
+        --name "int8, $cams of 4 cameras, lost for each whole clip" \
+        --json "$OUT/int8-test-${cams}cams-clip.json" >/dev/null
+    reports+=("$OUT/int8-test-${cams}cams-clip.json")
 done
 $EVAL score --dataset "$DS/train" --every 16 --predictions "$OUT/int8-train-every16" \
     --name "int8, on its training data" --json "$OUT/int8-train-every16.json" >/dev/null
@@ -59,6 +67,9 @@ refined() {   # split, predictions name, name in the table, [every]
 for split in val test sfu; do
     for p in int8 fp32; do refined "$split" "$p-$split" "$p"; done
 done
-for cams in 3 2; do refined test "int8-test-${cams}cams" "int8, $cams of 4 cameras"; done
+for cams in 3 2; do
+    refined test "int8-test-${cams}cams" "int8, $cams of 4 cameras"
+    refined test "int8-test-${cams}cams-clip" "int8, $cams of 4 cameras, lost for each whole clip"
+done
 refined train int8-train-every16 "int8, on its training data" 16
 $EVAL compare "${reports[@]}"

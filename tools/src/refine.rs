@@ -130,6 +130,8 @@ pub struct RefineTotals {
     pub subject_taught: u64,
     /// Frame sets refined with a camera lost (`camera_lost_sets`).
     pub camera_lost: u64,
+    /// Of those, the sets with two or more cameras lost.
+    pub cameras_lost_two: u64,
     pub overflowed: u64,
 }
 
@@ -187,6 +189,7 @@ pub fn refine_predictions_from(
         totals.segment_dropped += u64::from(s.stats.segment_dropped);
         totals.subject_taught += u64::from(s.stats.subject_taught);
         totals.camera_lost += u64::from(s.stats.camera_lost);
+        totals.cameras_lost_two += u64::from(s.stats.cameras_lost >= 2);
         totals.triangulated += u64::from(s.stats.triangulated);
         totals.single_camera += u64::from(s.stats.single_camera);
         totals.labelled += u64::from(s.stats.labelled);
@@ -433,12 +436,12 @@ pub fn confidence_source(t: &ConfidenceTables, how: &str, model_sha256: &str) ->
          /// `JOINT_CONFIDENCE[joint][cell]`: the chance a joint in that evidence cell is within\n\
          /// 50 mm, 0..255 ([`super::JOINT_EVIDENCE_CELLS`]).\n\
          #[rustfmt::skip]\n\
-         pub const JOINT_CONFIDENCE: [[u8; JOINT_EVIDENCE_CELLS]; JOINT_COUNT] = [\n{}];\n\
+         pub static JOINT_CONFIDENCE: [[u8; JOINT_EVIDENCE_CELLS]; JOINT_COUNT] = [\n{}];\n\
          \n\
          /// `MARKER_CONFIDENCE[marker][cell]`: the chance a marker in that evidence cell is\n\
          /// within 50 mm, 0..255 ([`super::MARKER_EVIDENCE_CELLS`]).\n\
          #[rustfmt::skip]\n\
-         pub const MARKER_CONFIDENCE: [[u8; MARKER_EVIDENCE_CELLS]; MARKER_COUNT] = [\n{}];\n",
+         pub static MARKER_CONFIDENCE: [[u8; MARKER_EVIDENCE_CELLS]; MARKER_COUNT] = [\n{}];\n",
         t.samples,
         CONFIDENCE_PRIOR_COUNTS,
         rows(&joints),

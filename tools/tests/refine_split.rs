@@ -181,6 +181,8 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
     // Cameras 1-3 silent from the first sample on: lost from the tenth of each run of
     // following samples (`camera_lost_sets`).
     assert!(totals.camera_lost > 0, "{totals:?}");
+    // All three of them: every lost set has two or more cameras lost.
+    assert_eq!(totals.cameras_lost_two, totals.camera_lost, "{totals:?}");
     assert_eq!(same.markers, pred.markers);
     assert_eq!(same.joints, pred.joints);
     // At the usual cap: with three cameras lost the wider one (`camera_lost_sets`) takes
@@ -375,8 +377,8 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
     let sha = "0123456789abcdef".repeat(4);
     let source = confidence_source(&conf, "test", &sha);
     assert!(
-        source.contains("pub const JOINT_CONFIDENCE")
-            && source.contains("pub const MARKER_CONFIDENCE")
+        source.contains("pub static JOINT_CONFIDENCE")
+            && source.contains("pub static MARKER_CONFIDENCE")
             && source.contains(&format!("COUNTED_ON_MODEL_SHA256: &str =\n    \"{sha}\";"))
     );
     // The refined predictions carry the shipped tables' confidences, and the score says

@@ -62,8 +62,8 @@
 //! 9. **Joints follow** (`segment_joint_field`): joints no fit placed move with the fitted
 //!    joints. A joint the fits place is their places weighed by how loosely it sits on
 //!    each segment ([`SEGMENT_JOINTS`]' spreads) with where the model and the field put it
-//!    (`joint_model_sigma_mm`): the spine's joints, 20-24 mm loose on the pelvis and the
-//!    chest, take both.
+//!    (`joint_model_sigma_mm`; `joint_model_sigma_lost_mm`, nearer, while a camera is
+//!    lost): the spine's joints, 20-24 mm loose on the pelvis and the chest, take both.
 //! 10. **Again** (`segment_passes`): the markers still unlabelled are paired with the
 //!     points left, near their places now, and steps 7-9 run again.
 //!
@@ -91,8 +91,8 @@
 //!     two cameras' rays, one camera's ray, its segment's fit, or only the model and the
 //!     field: [`Placement`]; for a joint, how many segment fits), how much the labelled
 //!     markers near it on the body weigh ([`EVIDENCE_WEIGHT_EDGES`]), how many markers
-//!     the whole frame set labelled ([`EVIDENCE_LABELLED_EDGES`]) and whether a camera is
-//!     lost (`camera_lost_sets`), and its confidence
+//!     the whole frame set labelled ([`EVIDENCE_LABELLED_EDGES`]) and how many cameras are
+//!     lost (`camera_lost_sets`: none, one, two or more), and its confidence
 //!     ([`Refiner::joint_confidence`], [`Refiner::marker_confidence`]) the share of the
 //!     training split's joints or markers in that cell that ended within 50 mm of the truth
 //!     ([`JOINT_CONFIDENCE`], [`MARKER_CONFIDENCE`], counted by `democap-eval
@@ -269,6 +269,10 @@ pub struct RefineConfig {
     /// model's, moved by the field), weighed as an error of this (0: the fits' places
     /// alone), mm.
     pub joint_model_sigma_mm: f32,
+    /// The same while a camera is lost (`camera_lost_sets`), mm: smaller, so the model's
+    /// place weighs more, since the fits then rest on fewer markers measured by two
+    /// cameras and on one camera's points from further off (chosen on val).
+    pub joint_model_sigma_lost_mm: f32,
     /// **Limb filter** (step 12): the random change, from one frame set to the next, of a
     /// limb joint's motion relative to its shoulder or hip joint (a constant-velocity
     /// Kalman filter's process noise per frame set, chosen at the rig's 30 Hz; 0: off), mm.
@@ -341,6 +345,7 @@ impl Default for RefineConfig {
             subject_prior_fits: 1.0,
             subject_max_fits: 50,
             joint_model_sigma_mm: 40.0,
+            joint_model_sigma_lost_mm: 10.0,
             limb_filter_process_mm: 10.0,
             limb_filter_fitted_sigma_mm: 5.0,
             limb_filter_unfitted_sigma_mm: 100.0,
@@ -427,6 +432,7 @@ impl RefineConfig {
                 self.single_camera_sigma_max_lost_mm,
             ),
             ("joint_model_sigma_mm", self.joint_model_sigma_mm),
+            ("joint_model_sigma_lost_mm", self.joint_model_sigma_lost_mm),
             ("limb_filter_process_mm", self.limb_filter_process_mm),
             ("limb_filter_marker_weight", self.limb_filter_marker_weight),
             ("limb_filter_maneuver_gate", self.limb_filter_maneuver_gate),
@@ -479,6 +485,8 @@ pub struct RefineStats {
     pub overflowed: u32,
     /// A camera of the rig has given no point of its own for `camera_lost_sets` frame sets.
     pub camera_lost: bool,
+    /// How many cameras of the rig are lost so.
+    pub cameras_lost: u8,
 }
 
 /// A measured marker: the meeting point of two cameras' rays, or a single camera's point
@@ -541,8 +549,8 @@ pub struct Refiner {
     /// The rig: the cameras that have had a centre in some frame set so far (a lost camera
     /// gives no frame, so no centre, in the sets it misses).
     rig_cameras: u8,
-    /// Some camera of the rig has been silent for `camera_lost_sets` sets.
-    camera_lost: bool,
+    /// How many cameras of the rig have been silent for `camera_lost_sets` sets.
+    cameras_lost: u8,
     /// Per marker: its place in its segment's template for this subject (the training
     /// split's [`MARKER_TEMPLATE_MM`] until fits teach it; `subject_min_markers`), and how
     /// many fits taught it.
@@ -551,8 +559,8 @@ pub struct Refiner {
     /// Per [`LIMB_JOINTS`] entry: its filter (step 12).
     limbs: [LimbTrack; LIMB_JOINTS.len()],
     /// Per joint and per marker: its evidence cell after the last call (step 13).
-    joint_cell: [u8; JOINT_COUNT],
-    marker_cell: [u8; MARKER_COUNT],
+    joint_cell: [u16; JOINT_COUNT],
+    marker_cell: [u16; MARKER_COUNT],
 }
 
 /// The joints the limb filter (step 12) smooths, each with the joint its limb hangs from
@@ -581,9 +589,11 @@ pub const EVIDENCE_WEIGHT_BINS: usize = EVIDENCE_WEIGHT_EDGES.len() + 1;
 pub const EVIDENCE_LABELLED_EDGES: [u16; 3] = [10, 20, 30];
 /// Labelled bins: one more than the edges.
 pub const EVIDENCE_LABELLED_BINS: usize = EVIDENCE_LABELLED_EDGES.len() + 1;
-/// Frame bins: the labelled bin, and the same again while a camera is lost
-/// (`camera_lost_sets`; the near single-camera points then reach further).
-pub const EVIDENCE_FRAME_BINS: usize = 2 * EVIDENCE_LABELLED_BINS;
+/// Lost bins: no camera lost, one, two or more (`camera_lost_sets`; the near single-camera
+/// points then reach further, and with two lost the body is half seen by one camera).
+pub const EVIDENCE_LOST_BINS: usize = 3;
+/// Frame bins: the labelled bin, once per lost bin.
+pub const EVIDENCE_FRAME_BINS: usize = EVIDENCE_LOST_BINS * EVIDENCE_LABELLED_BINS;
 /// A joint's evidence cells within a frame bin: the segment fits that placed it (none, one,
 /// two or more) by weight bin.
 const JOINT_CELLS_PER_FRAME_BIN: usize = 3 * EVIDENCE_WEIGHT_BINS;
@@ -595,8 +605,11 @@ pub const JOINT_EVIDENCE_CELLS: usize = EVIDENCE_FRAME_BINS * JOINT_CELLS_PER_FR
 /// `(frame bin * 4 + placement as usize) * EVIDENCE_WEIGHT_BINS + weight bin`.
 pub const MARKER_EVIDENCE_CELLS: usize = EVIDENCE_FRAME_BINS * MARKER_CELLS_PER_FRAME_BIN;
 /// The cells of a joint and a marker nothing measured.
-const UNSEEN_JOINT_CELL: u8 = 0;
-const UNSEEN_MARKER_CELL: u8 = (Placement::Guessed as usize * EVIDENCE_WEIGHT_BINS) as u8;
+const UNSEEN_JOINT_CELL: u16 = 0;
+const UNSEEN_MARKER_CELL: u16 = (Placement::Guessed as usize * EVIDENCE_WEIGHT_BINS) as u16;
+// Every cell index fits the `u16` a joint's or marker's cell is kept in.
+const _: () = assert!(JOINT_EVIDENCE_CELLS <= u16::MAX as usize);
+const _: () = assert!(MARKER_EVIDENCE_CELLS <= u16::MAX as usize);
 
 /// How the last refinement placed a marker (step 13).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -956,7 +969,7 @@ impl Refiner {
             singles_released: false,
             camera_silent_sets: [0; MAX_CAMERAS],
             rig_cameras: 0,
-            camera_lost: false,
+            cameras_lost: 0,
             subject_mm: MARKER_TEMPLATE_MM.map(Vec3::from),
             subject_fits: [0; MARKER_COUNT],
             limbs: [LimbTrack::default(); LIMB_JOINTS.len()],
@@ -1108,13 +1121,13 @@ impl Refiner {
             .iter()
             .take_while(|e| labelled >= **e)
             .count()
-            + usize::from(self.camera_lost) * EVIDENCE_LABELLED_BINS;
+            + usize::from(self.cameras_lost).min(EVIDENCE_LOST_BINS - 1) * EVIDENCE_LABELLED_BINS;
         for (j, distances) in JOINT_MARKER_MM.iter().enumerate() {
             let fits = self.placing_fits(j, fitted).count().min(2);
             let weight: f32 = self.labelled_weights(distances).map(|(_, _, w)| w).sum();
             self.joint_cell[j] = (frame_bin * JOINT_CELLS_PER_FRAME_BIN
                 + fits * EVIDENCE_WEIGHT_BINS
-                + evidence_weight_bin(weight)) as u8;
+                + evidence_weight_bin(weight)) as u16;
         }
         for i in 0..MARKER_COUNT {
             let placement = match self.label[i] {
@@ -1136,7 +1149,7 @@ impl Refiner {
                 .sum();
             self.marker_cell[i] = (frame_bin * MARKER_CELLS_PER_FRAME_BIN
                 + placement as usize * EVIDENCE_WEIGHT_BINS
-                + evidence_weight_bin(weight)) as u8;
+                + evidence_weight_bin(weight)) as u16;
         }
     }
 
@@ -1177,7 +1190,7 @@ impl Refiner {
     /// Counts, per camera of the rig (every camera that has had a centre so far), the frame
     /// sets in a row in which it gave no point of its own (seen by it alone) in `cloud`,
     /// with or without a centre in them; a camera silent for `camera_lost_sets` sets is lost
-    /// ([`Self::camera_lost`]) until it gives a point again.
+    /// ([`Self::cameras_lost`]) until it gives a point again.
     fn count_silent_cameras(
         &mut self,
         cloud: &[CloudPoint],
@@ -1195,21 +1208,26 @@ impl Refiner {
             }
         }
         let need = self.config.camera_lost_sets;
-        let mut lost = false;
+        let mut lost = 0;
         for (c, silent) in self.camera_silent_sets.iter_mut().enumerate() {
             if self.rig_cameras & (1 << c) == 0 || seen & (1 << c) != 0 {
                 *silent = 0;
                 continue;
             }
             *silent = silent.saturating_add(1);
-            lost |= need > 0 && *silent >= need;
+            lost += u8::from(need > 0 && *silent >= need);
         }
-        self.camera_lost = lost;
+        self.cameras_lost = lost;
     }
 
     /// Whether the last refinement found a camera of the rig lost (`camera_lost_sets`).
     pub fn camera_lost(&self) -> bool {
-        self.camera_lost
+        self.cameras_lost > 0
+    }
+
+    /// How many cameras of the rig the last refinement found lost (`camera_lost_sets`).
+    pub fn cameras_lost(&self) -> u8 {
+        self.cameras_lost
     }
 
     /// Makes the cameras `cameras` (bit c: camera id c) the rig's from now on, though they
@@ -1294,7 +1312,7 @@ impl Refiner {
         }
         self.first_single = self.triangulated.len();
         self.singles_released = false;
-        let cap_mm = if self.camera_lost {
+        let cap_mm = if self.camera_lost() {
             self.config.single_camera_sigma_max_lost_mm
         } else {
             self.config.single_camera_sigma_max_mm
@@ -1345,7 +1363,8 @@ impl Refiner {
         }
         self.count_silent_cameras(cloud, camera_centres_world_mm);
         let mut stats = self.triangulate(cloud, camera_centres_world_mm);
-        stats.camera_lost = self.camera_lost;
+        stats.camera_lost = self.camera_lost();
+        stats.cameras_lost = self.cameras_lost;
         self.label = [None; MARKER_COUNT];
         self.fixed = [false; MARKER_COUNT];
         self.ray_mask = [0; MARKER_COUNT];
@@ -2061,8 +2080,13 @@ impl Refiner {
             weight[sj.joint as usize] += w;
         }
         let before = *joints;
-        let model_weight = if self.config.joint_model_sigma_mm > 0.0 {
-            1.0 / (self.config.joint_model_sigma_mm * self.config.joint_model_sigma_mm)
+        let model_sigma_mm = if self.camera_lost() {
+            self.config.joint_model_sigma_lost_mm
+        } else {
+            self.config.joint_model_sigma_mm
+        };
+        let model_weight = if model_sigma_mm > 0.0 {
+            1.0 / (model_sigma_mm * model_sigma_mm)
         } else {
             0.0
         };
@@ -2462,6 +2486,33 @@ mod tests {
             assert!(!run(&mut r, &without3).camera_lost);
         }
         assert!(run(&mut r, &without3).camera_lost);
+        // The count of lost cameras, and the evidence cells' lost bin: one camera lost, then
+        // two (camera 2 silent too: only its fused point is left), none after both return.
+        let lost_bin = |r: &Refiner| {
+            let bins: [usize; 2] = [
+                r.joint_evidence(0) / JOINT_CELLS_PER_FRAME_BIN,
+                r.marker_evidence(0) / MARKER_CELLS_PER_FRAME_BIN,
+            ];
+            bins.map(|b| b / EVIDENCE_LABELLED_BINS)
+        };
+        assert_eq!((r.cameras_lost(), lost_bin(&r)), (1, [1, 1]));
+        let fused2 = CloudPoint {
+            camera_mask: 0b0110,
+            ..far2
+        };
+        let without23 = [far0, far1, fused2, fused];
+        for set in 1..10 {
+            let s = run(&mut r, &without23);
+            assert_eq!((s.cameras_lost, r.cameras_lost()), (1, 1), "set {set}");
+        }
+        let s = run(&mut r, &without23);
+        assert_eq!((s.camera_lost, s.cameras_lost), (true, 2));
+        assert_eq!(lost_bin(&r), [2, 2]);
+        let s = run(&mut r, &[far0, far1, far2, own3]);
+        assert_eq!(
+            (s.camera_lost, s.cameras_lost, lost_bin(&r)),
+            (false, 0, [0, 0])
+        );
         // Camera 3 gone from the frame sets (no frame, so no centre) is lost all the same.
         let mut three = centres();
         three[3] = None;
@@ -2926,6 +2977,40 @@ mod tests {
             "{spine} {spine_fit} {spine_prior}"
         );
         assert!(hips.distance(hips_fit) < 0.15 * hips_prior.distance(hips_fit));
+        // While a camera is lost (cameras 2 and 3 give no point here: lost from the tenth
+        // set on) the model's place weighs as `joint_model_sigma_lost_mm` instead (here 0:
+        // the fits alone).
+        let run_sets = |config: RefineConfig, sets: usize| {
+            let mut r = Refiner::new(config);
+            let mut last = None;
+            for _ in 0..sets {
+                let mut markers = truth.map(|m| m + offset);
+                let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+                joints[joint::SPINE1] = spine_fit + offset;
+                joints[joint::HIPS] = hips_fit + offset;
+                let s = r.refine(&cloud, &centres(), &mut markers, &mut joints, false);
+                last = Some((s, joints[joint::SPINE1], joints[joint::HIPS]));
+            }
+            last
+        };
+        let lost_alone = RefineConfig {
+            joint_model_sigma_mm: 20.0,
+            joint_model_sigma_lost_mm: 0.0,
+            ..RefineConfig::default()
+        };
+        let Some((s, spine, _)) = run_sets(lost_alone, 9) else {
+            panic!("no set refined");
+        };
+        assert!(
+            !s.camera_lost && spine.distance(spine_expected) < 0.5,
+            "{s:?} {spine}"
+        );
+        let Some((s, spine, hips)) = run_sets(lost_alone, 10) else {
+            panic!("no set refined");
+        };
+        assert_eq!((s.camera_lost, s.cameras_lost), (true, 2));
+        assert!(spine.distance(spine_fit) < 0.5 && hips.distance(hips_fit) < 0.5);
+        assert_eq!(RefineConfig::default().joint_model_sigma_lost_mm, 10.0);
     }
 
     #[test]
@@ -3007,7 +3092,11 @@ mod tests {
     fn a_limb_the_model_guesses_is_filtered_and_a_fitted_one_follows_its_fits() {
         // Forty frame sets of a body walking 10 mm a set along x, its left forearm turning
         // 0.02 rad a set and seen by two cameras (fitted); the model's right ankle jumps
-        // 40 mm about its true place from set to set (no camera sees that leg).
+        // 40 mm about its true place from set to set (no camera sees that leg). The rig is
+        // the two cameras that see the forearm (no camera is lost).
+        let mut two = centres();
+        two[2] = None;
+        two[3] = None;
         let run = |config: RefineConfig| {
             let mut r = Refiner::new(config);
             let mut errors = ([0.0f32; 40], [0.0f32; 40]);
@@ -3042,7 +3131,8 @@ mod tests {
                 let jump = if t % 2 == 0 { 40.0 } else { -40.0 };
                 joints[joint::RIGHT_UP_LEG] = hip;
                 joints[joint::RIGHT_FOOT] = ankle + Vec3::new(jump, 0.0, 0.0);
-                r.refine(&cloud, &centres(), &mut markers, &mut joints, t > 0);
+                let s = r.refine(&cloud, &two, &mut markers, &mut joints, t > 0);
+                assert!(!s.camera_lost);
                 errors.0[t] = joints[joint::RIGHT_FOOT].distance(ankle);
                 errors.1[t] = joints[joint::LEFT_HAND].distance(hand);
             }

@@ -195,7 +195,7 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
             refined.save(&out).map_err(|e| (73, e))?;
             let n = totals.samples.max(1) as f64;
             eprintln!(
-                "refined {} samples into {}: {:.1} triangulated and {:.1} near single-camera points, {:.1} labelled markers per sample ({:.1} of them tracked), {:.1} placed on one camera's ray by tracking; {:.2} segments fitted ({:.2} matched by shape, {:.2} completed by rays, {:.2} labels dropped, {:.2} teaching the subject's templates; {:.1} % of the sets with a camera lost){}",
+                "refined {} samples into {}: {:.1} triangulated and {:.1} near single-camera points, {:.1} labelled markers per sample ({:.1} of them tracked), {:.1} placed on one camera's ray by tracking; {:.2} segments fitted ({:.2} matched by shape, {:.2} completed by rays, {:.2} labels dropped, {:.2} teaching the subject's templates; {:.1} % of the sets with a camera lost, {:.1} % with two or more){}",
                 totals.samples,
                 out.display(),
                 totals.triangulated as f64 / n,
@@ -209,6 +209,7 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
                 totals.segment_dropped as f64 / n,
                 totals.subject_taught as f64 / n,
                 100.0 * totals.camera_lost as f64 / n,
+                100.0 * totals.cameras_lost_two as f64 / n,
                 if totals.overflowed > 0 {
                     format!(", {} candidates left out for room", totals.overflowed)
                 } else {
