@@ -34,7 +34,8 @@ tools/setup.sh
 
 . tools/aarch64-build.sh
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu"
-# These spawn target/aarch64-.../democap as a child process: through binfmt_misc where it is
+# These spawn target/aarch64-.../democap (the last, democap-eval) as a child process:
+# through binfmt_misc where it is
 # registered, so on such machines they would run under emulation with timing they were not
 # written for. They are skipped everywhere here (they run natively in tools/test.sh; the
 # in-process tests cover the same code on aarch64, and tools/boot-test.sh runs the aarch64
@@ -43,7 +44,8 @@ skip=(--skip run_on_the_simulated_rig --skip a_bad_rig_file --skip calibrate_the
       --skip devices_with_none_present --skip a_config_file_with_an_unknown_key
       --skip under_systemd_it_says_ready
       --skip sighup_moves_the_stream --skip start_up_says_which_cameras
-      --skip selftest_without_cameras --skip devices_names_what_it_cannot_read)
+      --skip selftest_without_cameras --skip devices_names_what_it_cannot_read
+      --skip a_report_whose_reader_stopped)
 # The whole-loop allocation proof runs 10,000 frame sets with the model: minutes natively,
 # hours under emulation. It runs natively in tools/test.sh; here the model crate's tract
 # check (tract's aarch64 NEON kernels against onnxruntime's x86 outputs on the fixtures)

@@ -308,9 +308,10 @@ fn a_missing_corrupt_or_wrong_model_is_refused_by_name() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The refinement's confidence tables (`democap_core::refine::{JOINT,MARKER}_CONFIDENCE`) are counted on the
-/// shipped int8 model's predictions of the training split: a new model must be shipped with
-/// a new count (model/README.md, "Confidence"), or its confidences are some other model's.
+/// The refinement's confidence tables (`democap_core::refine::{JOINT,MARKER}_CONFIDENCE`)
+/// are counted on the shipped int8 model's predictions of the training split: a new model
+/// must be shipped with a new count (model/README.md, "Confidence"), or its confidences are
+/// some other model's.
 #[test]
 fn the_confidence_tables_were_counted_on_the_shipped_int8_model() {
     let shipped = sha256_hex(&std::fs::read(root().join("democap-int8.onnx")).unwrap());

@@ -115,8 +115,19 @@ fn baselines_score_as_expected() {
     oracle.save(&p).unwrap();
     let back = Predictions::load(&p).unwrap();
     assert_eq!(back.markers.unwrap().len(), test.len());
-    // democap-eval's report read by a reader that stopped (`| head`): no panic, success,
-    // and the file asked for is written in full.
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// democap-eval's report read by a reader that stopped (`| head`): no panic, success, and
+/// the file asked for is written in full. (It starts the binary as a process: skipped in
+/// tools/cross-test.sh, like the app's process tests.)
+#[test]
+fn a_report_whose_reader_stopped_is_still_written_in_full() {
+    let out = temp("pipe");
+    generate(&options(&out, Split::Test, 1)).unwrap();
+    let test = DatasetTruth::load(&out.join("test")).unwrap();
+    let p = out.join("pred");
+    nearest_raw_point(&test).save(&p).unwrap();
     let (reader, writer) = std::io::pipe().unwrap();
     drop(reader);
     let json = out.join("score.json");
