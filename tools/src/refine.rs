@@ -30,17 +30,26 @@ pub fn camera_centres(rig: &RigConfig) -> Result<[Option<Vec3>; MAX_CAMERAS], St
     Ok(democap_core::refine::camera_centres(&models))
 }
 
+/// The predictions folder's `meta.json`, written by `democap_model.predict`.
+const PREDICTIONS_META: &str = "meta.json";
+
+/// The predictions folder's `meta.json`, parsed; `None` where it cannot be read (a folder
+/// written by other means), an error naming it where it is not JSON.
+fn predictions_meta(dir: &Path) -> Result<Option<serde_json::Value>, String> {
+    let path = dir.join(PREDICTIONS_META);
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(None);
+    };
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
+
 /// Reads the predictions folder's dropped-camera masks, if it has them, and checks them
 /// against its `meta.json` (a 3- or 2-camera prediction without them cannot be refined: the
 /// dropped cameras' points would come back).
 pub fn dropped_cameras(dir: &Path, samples: usize) -> Result<Option<Vec<u8>>, String> {
-    let meta_path = dir.join("meta.json");
-    let cameras = match std::fs::read_to_string(&meta_path) {
-        Ok(text) => serde_json::from_str::<serde_json::Value>(&text)
-            .map_err(|e| format!("{}: {e}", meta_path.display()))?["cameras"]
-            .as_u64(),
-        Err(_) => None,
-    };
+    let cameras = predictions_meta(dir)?.and_then(|meta| meta["cameras"].as_u64());
     let path = dir.join(DROPPED_CAMERAS);
     if !path.exists() {
         return match cameras {
@@ -69,11 +78,9 @@ pub fn dropped_cameras(dir: &Path, samples: usize) -> Result<Option<Vec<u8>>, St
 /// predictions names the model by it, so that a test can tell when the shipped model changed
 /// and the count did not.
 pub fn predictions_model_sha256(dir: &Path) -> Result<String, String> {
-    let meta_path = dir.join("meta.json");
-    let text =
-        std::fs::read_to_string(&meta_path).map_err(|e| format!("{}: {e}", meta_path.display()))?;
-    let meta: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", meta_path.display()))?;
+    let meta_path = dir.join(PREDICTIONS_META);
+    let meta = predictions_meta(dir)?
+        .ok_or_else(|| format!("{}: missing or unreadable", meta_path.display()))?;
     match meta["model_sha256"].as_str() {
         Some(hex) if hex.len() == 64 && hex.bytes().all(|b| b.is_ascii_hexdigit()) => {
             Ok(hex.to_ascii_lowercase())
@@ -188,7 +195,7 @@ pub fn refine_predictions_from(
         totals.segments_with_rays += u64::from(s.stats.segments_with_rays);
         totals.segment_dropped += u64::from(s.stats.segment_dropped);
         totals.subject_taught += u64::from(s.stats.subject_taught);
-        totals.camera_lost += u64::from(s.stats.camera_lost);
+        totals.camera_lost += u64::from(s.stats.camera_lost());
         totals.cameras_lost_two += u64::from(s.stats.cameras_lost >= 2);
         totals.triangulated += u64::from(s.stats.triangulated);
         totals.single_camera += u64::from(s.stats.single_camera);

@@ -848,7 +848,7 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
                 st.model_nanos += model_nanos;
                 st.measured_markers += u64::from(solver.last_refine.labelled);
                 st.single_camera_markers += u64::from(solver.last_refine.labelled_single_camera);
-                st.camera_lost_sets += u64::from(solver.last_refine.camera_lost);
+                st.camera_lost_sets += u64::from(solver.last_refine.camera_lost());
                 st.fitted_segments += u64::from(solver.last_refine.segments);
                 st.subject_taught += u64::from(solver.last_refine.subject_taught);
                 if solver.refiner.is_some() {

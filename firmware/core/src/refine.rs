@@ -483,10 +483,16 @@ pub struct RefineStats {
     pub subject_taught: u16,
     /// Triangulation candidates or points left out for lack of room.
     pub overflowed: u32,
-    /// A camera of the rig has given no point of its own for `camera_lost_sets` frame sets.
-    pub camera_lost: bool,
-    /// How many cameras of the rig are lost so.
+    /// How many cameras of the rig have given no point of their own for
+    /// `camera_lost_sets` frame sets ([`Self::camera_lost`]: any).
     pub cameras_lost: u8,
+}
+
+impl RefineStats {
+    /// A camera of the rig has given no point of its own for `camera_lost_sets` frame sets.
+    pub fn camera_lost(&self) -> bool {
+        self.cameras_lost > 0
+    }
 }
 
 /// A measured marker: the meeting point of two cameras' rays, or a single camera's point
@@ -1363,7 +1369,6 @@ impl Refiner {
         }
         self.count_silent_cameras(cloud, camera_centres_world_mm);
         let mut stats = self.triangulate(cloud, camera_centres_world_mm);
-        stats.camera_lost = self.camera_lost();
         stats.cameras_lost = self.cameras_lost;
         self.label = [None; MARKER_COUNT];
         self.fixed = [false; MARKER_COUNT];
@@ -2471,21 +2476,21 @@ mod tests {
         let without3 = [far0, far1, far2, fused];
         for set in 1..10 {
             let s = run(&mut r, &without3);
-            assert_eq!((s.single_camera, s.camera_lost), (0, false), "set {set}");
+            assert_eq!((s.single_camera, s.camera_lost()), (0, false), "set {set}");
         }
         // The tenth set without camera 3: it is lost, and the far point counts.
         let s = run(&mut r, &without3);
-        assert_eq!((s.single_camera, s.camera_lost), (1, true));
+        assert_eq!((s.single_camera, s.camera_lost()), (1, true));
         assert!(r.camera_lost());
         let s = run(&mut r, &without3);
-        assert_eq!((s.single_camera, s.camera_lost), (1, true));
+        assert_eq!((s.single_camera, s.camera_lost()), (1, true));
         // Camera 3 back with one point of its own: the 50 mm cap again, and a new count.
         let s = run(&mut r, &[far0, far1, far2, own3]);
-        assert_eq!((s.single_camera, s.camera_lost), (0, false));
+        assert_eq!((s.single_camera, s.camera_lost()), (0, false));
         for _ in 1..10 {
-            assert!(!run(&mut r, &without3).camera_lost);
+            assert!(!run(&mut r, &without3).camera_lost());
         }
-        assert!(run(&mut r, &without3).camera_lost);
+        assert!(run(&mut r, &without3).camera_lost());
         // The count of lost cameras, and the evidence cells' lost bin: one camera lost, then
         // two (camera 2 silent too: only its fused point is left), none after both return.
         let lost_bin = |r: &Refiner| {
@@ -2506,11 +2511,11 @@ mod tests {
             assert_eq!((s.cameras_lost, r.cameras_lost()), (1, 1), "set {set}");
         }
         let s = run(&mut r, &without23);
-        assert_eq!((s.camera_lost, s.cameras_lost), (true, 2));
+        assert_eq!((s.camera_lost(), s.cameras_lost), (true, 2));
         assert_eq!(lost_bin(&r), [2, 2]);
         let s = run(&mut r, &[far0, far1, far2, own3]);
         assert_eq!(
-            (s.camera_lost, s.cameras_lost, lost_bin(&r)),
+            (s.camera_lost(), s.cameras_lost, lost_bin(&r)),
             (false, 0, [0, 0])
         );
         // Camera 3 gone from the frame sets (no frame, so no centre) is lost all the same.
@@ -2520,7 +2525,7 @@ mod tests {
         run(&mut r, &[far0, far1, far2, own3]);
         for set in 1..=10 {
             let s = refine_with(&mut r, &without3, &three);
-            assert_eq!(s.camera_lost, set == 10, "set {set}");
+            assert_eq!(s.camera_lost(), set == 10, "set {set}");
         }
         // Camera 3 missing from the start, but named the rig's (the calibration's): lost
         // after ten sets all the same.
@@ -2528,7 +2533,7 @@ mod tests {
         r.add_rig_cameras(1 << 3);
         for set in 1..=10 {
             let s = refine_with(&mut r, &without3, &three);
-            assert_eq!(s.camera_lost, set == 10, "set {set}");
+            assert_eq!(s.camera_lost(), set == 10, "set {set}");
         }
         // A camera that never had a centre, nor was named, is not the rig's: never lost. Nor
         // with the count off.
@@ -2542,7 +2547,7 @@ mod tests {
         let mut r = Refiner::new(RefineConfig::default());
         for _ in 0..20 {
             let s = refine_with(&mut r, &without3, &three);
-            assert_eq!((s.single_camera, s.camera_lost), (0, false));
+            assert_eq!((s.single_camera, s.camera_lost()), (0, false));
         }
     }
 
@@ -3002,13 +3007,13 @@ mod tests {
             panic!("no set refined");
         };
         assert!(
-            !s.camera_lost && spine.distance(spine_expected) < 0.5,
+            !s.camera_lost() && spine.distance(spine_expected) < 0.5,
             "{s:?} {spine}"
         );
         let Some((s, spine, hips)) = run_sets(lost_alone, 10) else {
             panic!("no set refined");
         };
-        assert_eq!((s.camera_lost, s.cameras_lost), (true, 2));
+        assert_eq!((s.camera_lost(), s.cameras_lost), (true, 2));
         assert!(spine.distance(spine_fit) < 0.5 && hips.distance(hips_fit) < 0.5);
         assert_eq!(RefineConfig::default().joint_model_sigma_lost_mm, 10.0);
     }
@@ -3132,7 +3137,7 @@ mod tests {
                 joints[joint::RIGHT_UP_LEG] = hip;
                 joints[joint::RIGHT_FOOT] = ankle + Vec3::new(jump, 0.0, 0.0);
                 let s = r.refine(&cloud, &two, &mut markers, &mut joints, t > 0);
-                assert!(!s.camera_lost);
+                assert!(!s.camera_lost());
                 errors.0[t] = joints[joint::RIGHT_FOOT].distance(ankle);
                 errors.1[t] = joints[joint::LEFT_HAND].distance(hand);
             }
