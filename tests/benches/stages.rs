@@ -224,6 +224,21 @@ fn main() {
             unfiltered.refine(pts, &centres, &mut m, &mut j, true)
         },
     ));
+    // The same without step 0's filter of the model's places (`model_filter_alpha` 1),
+    // for its cost.
+    let mut unsmoothed = Box::new(Refiner::new(RefineConfig {
+        model_filter_alpha: 1.0,
+        ..RefineConfig::default()
+    }));
+    timings.push(time(
+        "refine: the same, following, the model unsmoothed",
+        2000,
+        || {
+            let mut m = stand_in;
+            let mut j = [centroid; JOINT_COUNT];
+            unsmoothed.refine(pts, &centres, &mut m, &mut j, true)
+        },
+    ));
     let ncfg = NormalizationConfig::default();
     let mut normalized: Vec<Vec3> = Vec::with_capacity(256);
     timings.push(time("normalize (T_N + apply)", 2000, || {

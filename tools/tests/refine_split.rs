@@ -163,17 +163,32 @@ fn predictions_a_few_centimetres_off_come_back_towards_the_truth() {
     );
 
     // With every camera but one removed there is nothing to triangulate, and without the
-    // near single-camera points (with cameras lost, too) nothing moves.
+    // near single-camera points (with cameras lost, too) nothing moves but the model's
+    // places smoothed over the samples that follow one another (step 0), and without that
+    // nothing at all.
     let only_camera_0 = vec![0b1110u8; truth.len()];
+    let unmeasured = RefineConfig {
+        single_camera_sigma_max_mm: 0.0,
+        single_camera_sigma_max_lost_mm: 0.0,
+        ..RefineConfig::default()
+    };
+    let (smoothed, _) =
+        refine_predictions(&truth, &pred, Some(&only_camera_0), &centres, unmeasured).unwrap();
+    let first = |m: &Option<Vec<[Vec3; MARKER_COUNT]>>| m.as_ref().map(|m| m[0]);
+    assert_eq!(
+        first(&smoothed.markers),
+        first(&pred.markers),
+        "a clip's first sample"
+    );
+    assert_ne!(smoothed.markers, pred.markers);
     let (same, totals) = refine_predictions(
         &truth,
         &pred,
         Some(&only_camera_0),
         &centres,
         RefineConfig {
-            single_camera_sigma_max_mm: 0.0,
-            single_camera_sigma_max_lost_mm: 0.0,
-            ..RefineConfig::default()
+            model_filter_alpha: 1.0,
+            ..unmeasured
         },
     )
     .unwrap();

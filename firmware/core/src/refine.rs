@@ -7,6 +7,12 @@
 //! marker their two rays pass within a few millimetres of each other, and the point where
 //! they meet is the marker, to the precision of the rays rather than of the depth:
 //!
+//! 0. **Smooth the model** (`model_filter_alpha`): over the frame sets that follow one
+//!    another, each of the model's markers and joints is followed by an alpha-beta filter
+//!    (constant velocity, so a steady move is followed without lag), which halves the
+//!    model's jitter from one set to the next; a place more than `model_filter_reset_mm`
+//!    from the filter's prediction starts that point's filter again. The steps below label
+//!    and fit against these places.
 //! 1. **Triangulate**: for every pair of single-camera points of different cameras, the
 //!    closest approach of their rays; a pair whose rays pass within `ray_gate_mm` and whose
 //!    meeting point lies within `depth_gate_sigmas` depth standard deviations of both
@@ -105,7 +111,7 @@
 use glam::Vec3;
 use heapless::Vec as HVec;
 
-use crate::body::{JOINT_COUNT, MARKER_COUNT, joint};
+use crate::body::{JOINT_COUNT, KEYPOINT_COUNT, MARKER_COUNT, joint};
 use crate::fuse::CloudPoint;
 use crate::math::{exp, sqrt};
 
@@ -294,6 +300,16 @@ pub struct RefineConfig {
     /// is raised to what the place says, so the filter takes it at once instead of
     /// lagging behind (0: never).
     pub limb_filter_maneuver_gate: f32,
+    /// **Smooth the model** (step 0): over the frame sets that follow one another, each of
+    /// the model's markers and joints is followed by an alpha-beta filter (constant
+    /// velocity): the place taken is the prediction moved by this share of the way to the
+    /// model's place (1: the model's place, off), chosen at the rig's 30 Hz.
+    pub model_filter_alpha: f32,
+    /// The share of that step's miss the velocity per frame set takes (0: none).
+    pub model_filter_beta: f32,
+    /// A model's place this far from the prediction starts that point's filter again (a
+    /// jump the constant velocity cannot follow), mm.
+    pub model_filter_reset_mm: f32,
 }
 
 impl Default for RefineConfig {
@@ -351,6 +367,9 @@ impl Default for RefineConfig {
             limb_filter_unfitted_sigma_mm: 100.0,
             limb_filter_marker_weight: 8.0,
             limb_filter_maneuver_gate: 2.5,
+            model_filter_alpha: 0.7,
+            model_filter_beta: 0.3,
+            model_filter_reset_mm: 500.0,
         }
     }
 }
@@ -359,12 +378,15 @@ impl Default for RefineConfig {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum RefineConfigError {
     NotPositive(&'static str),
+    /// The setting, and the range it must lie in.
+    OutOfRange(&'static str, &'static str),
 }
 
 impl core::fmt::Display for RefineConfigError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
             Self::NotPositive(name) => write!(f, "refine.{name} must be a positive number"),
+            Self::OutOfRange(name, range) => write!(f, "refine.{name} must be {range}"),
         }
     }
 }
@@ -401,6 +423,8 @@ impl RefineConfig {
                 "limb_filter_unfitted_sigma_mm",
                 self.limb_filter_unfitted_sigma_mm,
             ),
+            ("model_filter_alpha", self.model_filter_alpha),
+            ("model_filter_reset_mm", self.model_filter_reset_mm),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -436,6 +460,7 @@ impl RefineConfig {
             ("limb_filter_process_mm", self.limb_filter_process_mm),
             ("limb_filter_marker_weight", self.limb_filter_marker_weight),
             ("limb_filter_maneuver_gate", self.limb_filter_maneuver_gate),
+            ("model_filter_beta", self.model_filter_beta),
         ];
         for (name, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -450,6 +475,20 @@ impl RefineConfig {
         }
         if self.subject_max_fits == 0 {
             return Err(RefineConfigError::NotPositive("subject_max_fits"));
+        }
+        // An alpha-beta filter follows a constant velocity without growing only with
+        // 0 < alpha <= 1 and 0 <= beta < 4 - 2 alpha.
+        if self.model_filter_alpha > 1.0 {
+            return Err(RefineConfigError::OutOfRange(
+                "model_filter_alpha",
+                "at most 1 (1: the model's places unfiltered)",
+            ));
+        }
+        if self.model_filter_beta >= 4.0 - 2.0 * self.model_filter_alpha {
+            return Err(RefineConfigError::OutOfRange(
+                "model_filter_beta",
+                "under 4 - 2 * model_filter_alpha (the filter would grow without bound)",
+            ));
         }
         Ok(())
     }
@@ -567,6 +606,42 @@ pub struct Refiner {
     /// Per joint and per marker: its evidence cell after the last call (step 13).
     joint_cell: [u16; JOINT_COUNT],
     marker_cell: [u16; MARKER_COUNT],
+    /// Step 0's filter of the model's places, markers then joints.
+    model_track: [ModelTrack; KEYPOINT_COUNT],
+}
+
+/// One model keypoint's alpha-beta filter (step 0).
+#[derive(Clone, Copy, Debug, Default)]
+struct ModelTrack {
+    place_mm: Vec3,
+    /// Per frame set, mm.
+    velocity_mm: Vec3,
+    live: bool,
+}
+
+impl ModelTrack {
+    /// The filtered place for the model's `place_mm` in this frame set (the filter's state
+    /// moves on); a place not finite stops the filter and is returned as it is.
+    fn update(&mut self, place_mm: Vec3, cfg: &RefineConfig) -> Vec3 {
+        if !place_mm.is_finite() {
+            self.live = false;
+            return place_mm;
+        }
+        let predicted = self.place_mm + self.velocity_mm;
+        let miss = place_mm - predicted;
+        if !self.live
+            || miss.length_squared() > cfg.model_filter_reset_mm * cfg.model_filter_reset_mm
+        {
+            // A first place, or a jump: started again there, at rest.
+            self.velocity_mm = Vec3::ZERO;
+            self.place_mm = place_mm;
+            self.live = true;
+            return place_mm;
+        }
+        self.place_mm = predicted + miss * cfg.model_filter_alpha;
+        self.velocity_mm += miss * cfg.model_filter_beta;
+        self.place_mm
+    }
 }
 
 /// The joints the limb filter (step 12) smooths, each with the joint its limb hangs from
@@ -981,6 +1056,7 @@ impl Refiner {
             limbs: [LimbTrack::default(); LIMB_JOINTS.len()],
             joint_cell: [UNSEEN_JOINT_CELL; JOINT_COUNT],
             marker_cell: [UNSEEN_MARKER_CELL; MARKER_COUNT],
+            model_track: [ModelTrack::default(); KEYPOINT_COUNT],
         }
     }
 
@@ -1073,6 +1149,7 @@ impl Refiner {
         self.before_measured = [false; MARKER_COUNT];
         self.last_fit = [None; JOINT_COUNT];
         self.limbs = [LimbTrack::default(); LIMB_JOINTS.len()];
+        self.model_track = [ModelTrack::default(); KEYPOINT_COUNT];
     }
 
     /// The cameras that measured marker `i` in the last call: the two whose rays met at it,
@@ -1378,6 +1455,13 @@ impl Refiner {
         if markers.iter().any(|m| !m.is_finite()) {
             self.forget();
             return stats;
+        }
+        if self.config.model_filter_alpha < 1.0 {
+            let cfg = self.config;
+            let tracks = self.model_track.iter_mut();
+            for (p, t) in markers.iter_mut().chain(joints.iter_mut()).zip(tracks) {
+                *p = t.update(*p, &cfg);
+            }
         }
         self.predicted = *markers;
         self.yaw_bin = [None; MAX_CAMERAS];
@@ -3143,7 +3227,12 @@ mod tests {
             }
             errors
         };
-        let (ankle, hand) = run(RefineConfig::default());
+        // The model's places unfiltered (step 0), so that only the limb filter acts.
+        let unsmoothed = RefineConfig {
+            model_filter_alpha: 1.0,
+            ..RefineConfig::default()
+        };
+        let (ankle, hand) = run(unsmoothed);
         // The first set takes the model's place; the filter then averages the jumps away.
         assert!((ankle[0] - 40.0).abs() < 1e-3, "{}", ankle[0]);
         let late = ankle[20..].iter().sum::<f32>() / 20.0;
@@ -3157,10 +3246,93 @@ mod tests {
         // Off: the model's ankle as it came.
         let (ankle, hand_off) = run(RefineConfig {
             limb_filter_process_mm: 0.0,
-            ..RefineConfig::default()
+            ..unsmoothed
         });
         assert!(ankle.iter().all(|e| (e - 40.0).abs() < 1e-3), "{ankle:?}");
         assert!(hand_off.iter().all(|e| *e < 1.0), "{hand_off:?}");
+    }
+
+    #[test]
+    fn the_models_jitter_is_smoothed_a_steady_walk_followed_and_a_jump_taken_at_once() {
+        // No camera sees anything: the places that come out are step 0's alone. A body
+        // walks 10 mm a set along x; the model puts its markers and joints 30 mm either
+        // side of their true places, one way then the other (the left hand's joint is not
+        // known in set 25).
+        let run = |config: RefineConfig, jitter_mm: f32, follows: &dyn Fn(usize) -> bool| {
+            let mut r = Refiner::new(config);
+            let mut errors = [[0.0f32; 2]; 40];
+            for (t, error) in errors.iter_mut().enumerate() {
+                let walk = Vec3::new(10.0 * t as f32, 0.0, 0.0);
+                let truth: [Vec3; MARKER_COUNT] = core::array::from_fn(|i| {
+                    Vec3::from(MARKER_TEMPLATE_MM[i]) + Vec3::new(0.0, 900.0, 0.0) + walk
+                });
+                let off = Vec3::new(if t % 2 == 0 { jitter_mm } else { -jitter_mm }, 0.0, 0.0);
+                let mut markers = truth.map(|m| m + off);
+                let mut joints = [Vec3::new(0.0, 900.0, 0.0) + walk + off; JOINT_COUNT];
+                if t == 25 {
+                    joints[joint::LEFT_HAND] = Vec3::NAN;
+                }
+                let s = r.refine(&[], &centres(), &mut markers, &mut joints, follows(t));
+                assert_eq!(s.labelled, 0);
+                if t == 25 {
+                    assert!(joints[joint::LEFT_HAND].is_nan());
+                }
+                let worst = markers
+                    .iter()
+                    .zip(truth)
+                    .map(|(m, t)| m.distance(t))
+                    .fold(0.0f32, f32::max);
+                *error = [
+                    worst,
+                    joints[joint::HIPS].distance(Vec3::new(0.0, 900.0, 0.0) + walk),
+                ];
+            }
+            errors
+        };
+        let always = |t: usize| t > 0;
+        // Steady: after the first sets the walk is followed with no lag.
+        let steady = run(RefineConfig::default(), 0.0, &always);
+        assert!(steady[0] == [0.0, 0.0], "{:?}", steady[0]);
+        assert!(
+            steady[1][0] > 1.0,
+            "the filter starts at rest: {:?}",
+            steady[1]
+        );
+        for e in &steady[10..] {
+            assert!(e[0] < 0.1 && e[1] < 0.1, "{steady:?}");
+        }
+        // Jitter: about halved once the filter has settled (the model's: 30 mm).
+        let smoothed = run(RefineConfig::default(), 30.0, &always);
+        for e in &smoothed[20..] {
+            assert!(e[0] < 16.0 && e[1] < 16.0, "{smoothed:?}");
+        }
+        // Off, or a set that does not follow the last: the model's places as they came.
+        let off = run(
+            RefineConfig {
+                model_filter_alpha: 1.0,
+                ..RefineConfig::default()
+            },
+            30.0,
+            &always,
+        );
+        assert!(off.iter().all(|e| (e[0] - 30.0).abs() < 1e-3), "{off:?}");
+        let broken = run(RefineConfig::default(), 30.0, &|t| t > 0 && t != 30);
+        assert!((broken[30][0] - 30.0).abs() < 1e-3, "{:?}", broken[30]);
+        assert!(broken[31][0] < 29.0, "{:?}", broken[31]);
+        // A jump past `model_filter_reset_mm` is taken at once: the same jitter with a
+        // 20 mm reset leaves every place where the model put it.
+        let reset = run(
+            RefineConfig {
+                model_filter_reset_mm: 20.0,
+                ..RefineConfig::default()
+            },
+            30.0,
+            &always,
+        );
+        assert!(
+            reset.iter().all(|e| (e[0] - 30.0).abs() < 1e-3),
+            "{reset:?}"
+        );
     }
 
     #[test]
@@ -3927,9 +4099,48 @@ mod tests {
                 },
                 "segment_fit_ray_sigma_mm",
             ),
+            (
+                RefineConfig {
+                    model_filter_alpha: 0.0,
+                    ..RefineConfig::default()
+                },
+                "model_filter_alpha",
+            ),
+            (
+                RefineConfig {
+                    model_filter_reset_mm: f32::NAN,
+                    ..RefineConfig::default()
+                },
+                "model_filter_reset_mm",
+            ),
+            (
+                RefineConfig {
+                    model_filter_beta: -0.1,
+                    ..RefineConfig::default()
+                },
+                "model_filter_beta",
+            ),
         ] {
             assert_eq!(c.validate(), Err(RefineConfigError::NotPositive(name)));
         }
+        let alpha = RefineConfig {
+            model_filter_alpha: 1.5,
+            ..RefineConfig::default()
+        };
+        assert!(matches!(
+            alpha.validate(),
+            Err(RefineConfigError::OutOfRange("model_filter_alpha", _))
+        ));
+        let beta = RefineConfig {
+            model_filter_alpha: 0.7,
+            model_filter_beta: 2.6,
+            ..RefineConfig::default()
+        };
+        let e = beta.validate().unwrap_err();
+        assert_eq!(
+            std::format!("{e}"),
+            "refine.model_filter_beta must be under 4 - 2 * model_filter_alpha (the filter would grow without bound)"
+        );
         assert!(RefineConfig::default().validate().is_ok());
     }
 }
