@@ -34,12 +34,12 @@ tools/setup.sh
 
 . tools/aarch64-build.sh
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu"
-# These spawn target/aarch64-.../democap (the last, democap-eval) as a child process:
-# through binfmt_misc where it is
-# registered, so on such machines they would run under emulation with timing they were not
-# written for. They are skipped everywhere here (they run natively in tools/test.sh; the
-# in-process tests cover the same code on aarch64, and tools/boot-test.sh runs the aarch64
-# binary under systemd in an emulated arm64 machine).
+# These spawn target/aarch64-.../democap (the last, democap-eval) as a child process,
+# through binfmt_misc where it is registered: on such machines they would run under
+# emulation with timing they were not written for, or not start at all (binfmt's qemu
+# without `-L` finds no /lib/ld-linux-aarch64.so.1). They are skipped everywhere here (they
+# run natively in tools/test.sh; the in-process tests cover the same code on aarch64, and
+# tools/boot-test.sh runs the aarch64 binary under systemd in an emulated arm64 machine).
 skip=(--skip run_on_the_simulated_rig --skip a_bad_rig_file --skip calibrate_then_run
       --skip devices_with_none_present --skip a_config_file_with_an_unknown_key
       --skip under_systemd_it_says_ready
