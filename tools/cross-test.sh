@@ -45,6 +45,7 @@ skip=(--skip run_on_the_simulated_rig --skip a_bad_rig_file --skip calibrate_the
       --skip under_systemd_it_says_ready
       --skip sighup_moves_the_stream --skip start_up_says_which_cameras
       --skip selftest_without_cameras --skip devices_names_what_it_cannot_read
+      --skip a_90_hz_rig_has_the_refinement
       --skip a_report_whose_reader_stopped)
 # The whole-loop allocation proof runs 10,000 frame sets with the model: minutes natively,
 # hours under emulation. It runs natively in tools/test.sh; here the model crate's tract

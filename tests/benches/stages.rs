@@ -239,6 +239,18 @@ fn main() {
             unsmoothed.refine(pts, &centres, &mut m, &mut j, true)
         },
     ));
+    // The same at a 90 Hz rig (the settings counted in frame sets converted each call:
+    // `RefineConfig::at_rate`), for that cost.
+    let mut at_90 = Box::new(Refiner::new(RefineConfig::default()));
+    if let Err(e) = at_90.set_frame_rate_hz(90.0) {
+        eprintln!("refine at 90 Hz: {e}");
+        std::process::exit(70);
+    }
+    timings.push(time("refine: the same, following, at 90 Hz", 2000, || {
+        let mut m = stand_in;
+        let mut j = [centroid; JOINT_COUNT];
+        at_90.refine(pts, &centres, &mut m, &mut j, true)
+    }));
     let ncfg = NormalizationConfig::default();
     let mut normalized: Vec<Vec3> = Vec::with_capacity(256);
     timings.push(time("normalize (T_N + apply)", 2000, || {

@@ -26,8 +26,12 @@ use serde_json::json;
 
 use crate::npy;
 
-/// Dataset sampling rate.
+/// Dataset sampling rate by default: the simulated rig's, and the rate every shipped number
+/// was measured at.
 pub const DATASET_FPS: f64 = 30.0;
+
+/// The fastest sampling rate a split takes (the refinement's fastest rig rate), Hz.
+pub const MAX_DATASET_FPS: f64 = 1000.0;
 
 /// Clips' hips paths are wrapped into a square of this half-size around their centre (see
 /// `ClipMotion::wrapped`), so travelling clips stay in the capture space.
@@ -39,7 +43,8 @@ pub enum Split {
     Train,
     Val,
     Test,
-    /// The SFU take with its real Vicon markers, resampled to 30 fps.
+    /// The SFU take with its real Vicon markers, resampled to 30 fps (or another rate that
+    /// divides its 120).
     Sfu,
 }
 
@@ -108,6 +113,9 @@ pub struct DatasetOptions {
     pub rig: RigConfig,
     /// Only the first N clips (for quick runs and tests).
     pub limit_clips: Option<usize>,
+    /// Samples per second of each clip ([`DATASET_FPS`] by default): Bandai clips are
+    /// sampled between their frames (interpolated), the SFU take at every Nth of its frames.
+    pub fps: f64,
     /// Replace an existing split.
     pub force: bool,
     /// Print progress with an ETA to stderr.
@@ -222,6 +230,12 @@ pub fn generate(opts: &DatasetOptions) -> Result<DatasetSummary, String> {
             final_dir.display()
         ));
     }
+    if !(opts.fps.is_finite() && opts.fps > 0.0 && opts.fps <= MAX_DATASET_FPS) {
+        return Err(format!(
+            "--fps {}: the samples' rate must be above 0 and at most {MAX_DATASET_FPS} Hz",
+            opts.fps
+        ));
+    }
     let partial = opts.out_dir.join(format!("{}.partial", opts.split.name()));
     let mut generator = Generator {
         sim: PointSim::new(&opts.rig, opts.seed ^ 0xda7a).map_err(|e| e.to_string())?,
@@ -264,7 +278,20 @@ pub fn generate(opts: &DatasetOptions) -> Result<DatasetSummary, String> {
             // The take walks across the room: centre it in the volume.
             let mean = track.mean_hips_mm();
             let shift = Vec3::new(-mean.x, 0.0, -mean.z);
-            let step = (1.0 / DATASET_FPS / track.frame_time_secs).round().max(1.0) as usize;
+            // Every `step`th frame of the take: a rate that divides the take's.
+            let source_fps = 1.0 / track.frame_time_secs;
+            let step = (source_fps / opts.fps).round().max(1.0);
+            if ((source_fps / step) - opts.fps).abs() > 1e-3 * opts.fps {
+                return Err(format!(
+                    "--fps {}: the SFU take is {source_fps:.0} Hz; it is sampled at every Nth of \
+                     its frames, so the rate must divide {source_fps:.0} ({:.0}, {:.0}, {:.0}, ...)",
+                    opts.fps,
+                    source_fps,
+                    source_fps / 2.0,
+                    source_fps / 4.0
+                ));
+            }
+            let step = step as usize;
             let mut frames = 0;
             for (f, j) in track.joints_mm.iter().enumerate().step_by(step) {
                 // Centred, and the path wrapped into the capture space as for Bandai clips.
@@ -328,9 +355,9 @@ pub fn generate(opts: &DatasetOptions) -> Result<DatasetSummary, String> {
                 let clip =
                     ClipMotion::new(track, subject, yaw, centre).wrapped(WRAP_HALF_EXTENT_MM);
                 let first = generator.arrays.sample_clip.len();
-                let frames = (clip.duration_secs() * DATASET_FPS).floor() as usize + 1;
+                let frames = (clip.duration_secs() * opts.fps).floor() as usize + 1;
                 for f in 0..frames {
-                    let t = f as f64 / DATASET_FPS;
+                    let t = f as f64 / opts.fps;
                     let mut joints = [Vec3::ZERO; JOINT_COUNT];
                     clip.joints_at(t, &mut joints);
                     let mut pose = BodyPose::from_joints(&joints);
@@ -409,7 +436,7 @@ pub fn generate(opts: &DatasetOptions) -> Result<DatasetSummary, String> {
         "format": 1,
         "split": opts.split.name(),
         "seed": opts.seed,
-        "fps": DATASET_FPS,
+        "fps": opts.fps,
         "samples": n,
         "cloud_points": total_points,
         "generator": "cargo run --release -p democap-tools --bin democap-dataset",

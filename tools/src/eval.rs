@@ -173,6 +173,8 @@ pub struct DatasetTruth {
     pub sample_index: Vec<usize>,
     /// Per sample, per marker: bit c set when camera c observed it (`marker_seen_by.npy`).
     pub marker_seen_by: Vec<[u8; MARKER_COUNT]>,
+    /// The rate of a clip's consecutive samples (`index.json`'s `fps`), Hz.
+    pub fps: f32,
 }
 
 fn read_npy<T: npy::Element>(dir: &Path, name: &str) -> Result<(Vec<usize>, Vec<T>), String> {
@@ -200,6 +202,16 @@ impl DatasetTruth {
                 .map_err(|e| format!("{}: {e}", index_path.display()))?,
         )
         .map_err(|e| format!("{}: {e}", index_path.display()))?;
+        let fps = index["fps"]
+            .as_f64()
+            .filter(|f| f.is_finite() && *f > 0.0)
+            .ok_or_else(|| {
+                format!(
+                    "{}: fps is {}: the samples' rate must be a positive number",
+                    index_path.display(),
+                    index["fps"]
+                )
+            })? as f32;
         let (_, m) = read_npy(dir, "markers_mm.npy")?;
         let (_, j) = read_npy(dir, "joints_mm.npy")?;
         let (_, q) = read_npy(dir, "joint_orientations_xyzw.npy")?;
@@ -291,6 +303,7 @@ impl DatasetTruth {
             clip: clip_of,
             sample_index: (0..n).collect(),
             marker_seen_by,
+            fps,
         })
     }
 
@@ -321,6 +334,7 @@ impl DatasetTruth {
             clip: pick(self.clip, stride),
             sample_index: pick(self.sample_index, stride),
             marker_seen_by: pick(self.marker_seen_by, stride),
+            fps: self.fps / stride as f32,
         })
     }
 
@@ -1086,6 +1100,7 @@ mod tests {
             clip: vec![0, 0],
             sample_index: vec![0, 1],
             marker_seen_by: vec![[0; MARKER_COUNT]; 2],
+            fps: 30.0,
         }
     }
 

@@ -252,6 +252,10 @@ pub fn refine_each(
         ));
     }
     let mut refiner = Box::new(Refiner::new(config));
+    // The box is told its rig's rate: here the split's.
+    refiner
+        .set_frame_rate_hz(split.fps)
+        .map_err(|e| format!("split {}: {e}", split.split))?;
     let mut cloud = Vec::new();
     // Sample `i` refined; its markers, joints and what the refinement did.
     let mut refine_sample = |refiner: &mut Refiner, i: usize| {

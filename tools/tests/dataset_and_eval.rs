@@ -27,6 +27,7 @@ fn options(out: &Path, split: Split, clips: usize) -> DatasetOptions {
         seed: 7,
         rig: RigConfig::default_rig().unwrap(),
         limit_clips: Some(clips),
+        fps: democap_tools::dataset::DATASET_FPS,
         force: false,
         progress: false,
     }
@@ -90,6 +91,82 @@ fn the_sfu_split_keeps_real_markers_and_their_gaps() {
         "the real take has gaps; they must stay visible as NaN"
     );
     let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_split_at_another_rate_samples_the_same_motion_more_often_and_says_its_rate() {
+    let out30 = temp("rate30");
+    let out90 = temp("rate90");
+    let s30 = generate(&options(&out30, Split::Val, 1)).unwrap();
+    let s90 = generate(&DatasetOptions {
+        fps: 90.0,
+        ..options(&out90, Split::Val, 1)
+    })
+    .unwrap();
+    // The clip's duration at three times the rate (each ends on its last whole sample).
+    assert!(
+        (3 * (s30.samples - 1) + 1..3 * s30.samples + 1).contains(&s90.samples),
+        "{} samples at 90 Hz, {} at 30",
+        s90.samples,
+        s30.samples
+    );
+    let (t30, t90) = (
+        DatasetTruth::load(&out30.join("val")).unwrap(),
+        DatasetTruth::load(&out90.join("val")).unwrap(),
+    );
+    assert_eq!((t30.fps, t90.fps), (30.0, 90.0));
+    // Every third 90 Hz sample is the same instant of the same subject's motion as a 30 Hz
+    // one; the ones between lie between them.
+    for k in 0..s30.samples {
+        let (a, b) = (t30.joints[k], t90.joints[3 * k]);
+        let off = a
+            .iter()
+            .zip(&b)
+            .map(|(p, q)| p.distance(*q))
+            .fold(0.0, f32::max);
+        assert!(off < 1e-2, "sample {k}: {off} mm");
+    }
+    let k = s30.samples / 2;
+    let hips = democap_core::body::joint::HIPS;
+    let (p, q, m) = (
+        t30.joints[k][hips],
+        t30.joints[k + 1][hips],
+        t90.joints[3 * k + 1][hips],
+    );
+    assert!(
+        m.distance(p + (q - p) / 3.0) < 0.2 * p.distance(q).max(1.0),
+        "{p} {m} {q}"
+    );
+    // The SFU take at its own 120 Hz: all 1,377 frames; 90 Hz does not divide it.
+    let sfu = temp("rate-sfu");
+    let s = generate(&DatasetOptions {
+        fps: 120.0,
+        ..options(&sfu, Split::Sfu, 1)
+    })
+    .unwrap();
+    assert_eq!(s.samples, 1377);
+    assert_eq!(DatasetTruth::load(&sfu.join("sfu")).unwrap().fps, 120.0);
+    let e = generate(&DatasetOptions {
+        fps: 90.0,
+        force: true,
+        ..options(&sfu, Split::Sfu, 1)
+    })
+    .unwrap_err();
+    assert!(e.contains("--fps 90") && e.contains("divide 120"), "{e}");
+    for fps in [0.0, -30.0, f64::NAN, 5000.0] {
+        let e = generate(&DatasetOptions {
+            fps,
+            ..options(&temp("rate-bad"), Split::Val, 1)
+        })
+        .unwrap_err();
+        assert!(
+            e.contains("--fps") && e.contains("at most 1000"),
+            "{fps}: {e}"
+        );
+    }
+    for d in [out30, out90, sfu] {
+        let _ = std::fs::remove_dir_all(&d);
+    }
 }
 
 #[test]

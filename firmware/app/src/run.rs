@@ -1391,8 +1391,25 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     } = load_calibration(args.calibration.as_deref(), &nominal_models, &serials)?;
     // A camera of the calibration missing from the start is the rig's too: the refinement
     // counts it silent from the first set (`[refine] camera_lost_sets`).
+    // The rig's rate (the real cameras' mode, else the simulated rig's): the refinement's
+    // settings counted in frame sets keep their seconds (`Refiner::set_frame_rate_hz`).
     if let Some(r) = solver.as_mut().and_then(|s| s.refiner.as_mut()) {
         r.add_rig_cameras(rig_cameras);
+        r.set_frame_rate_hz(frame_rate_hz)
+            .map_err(|e| AppError::Config(e.to_string()))?;
+        if frame_rate_hz != democap_core::refine::REFERENCE_RATE_HZ {
+            let rated = r.rated();
+            eprintln!(
+                "democap: refinement at {frame_rate_hz} Hz (its settings counted in frame sets \
+                 chosen at {} Hz, kept in seconds): the model's smoothing alpha {:.3} beta {:.3}, \
+                 the limbs' random change {:.2} mm a set, a camera lost after {} sets",
+                democap_core::refine::REFERENCE_RATE_HZ,
+                rated.model_filter_alpha,
+                rated.model_filter_beta,
+                rated.limb_filter_process_mm,
+                rated.camera_lost_sets
+            );
+        }
     }
     if args.calibration.is_some() {
         eprintln!("democap: using calibration {calibration_summary}");

@@ -53,6 +53,8 @@ fn run_on_the_simulated_rig_prints_status_and_exits_0() {
     assert!(out.status.success(), "exit {:?}: {stderr}", out.status);
     assert!(stderr.contains("simulated rig"), "{stderr}");
     assert!(stderr.contains("stopped after 40 frame sets"), "{stderr}");
+    // At the simulated rig's 30 Hz the refinement's settings are the configured ones.
+    assert!(!stderr.contains("refinement at"), "{stderr}");
     let last = stdout.lines().last().unwrap_or_default();
     assert!(last.contains("recall="), "{stdout}");
     // The recall printed is a real measurement of the live pipeline.
@@ -63,6 +65,48 @@ fn run_on_the_simulated_rig_prints_status_and_exits_0() {
         .and_then(|s| s.parse().ok())
         .unwrap();
     assert!(recall > 0.7 && recall <= 1.0, "{last}");
+}
+
+#[test]
+fn a_90_hz_rig_has_the_refinement_keep_its_settings_in_seconds() {
+    let _cores = shared();
+    let dir = std::env::temp_dir().join(format!("democap-cli90-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("rig90.toml");
+    let text =
+        democap_sim::config::DEFAULT_RIG_TOML.replace("frame_rate_hz = 30", "frame_rate_hz = 90");
+    assert_ne!(text, democap_sim::config::DEFAULT_RIG_TOML);
+    std::fs::write(&path, text).unwrap();
+    let out = democap()
+        .args([
+            "run",
+            "--frames",
+            "3",
+            "--fast",
+            "--set-deadline-ms",
+            "2000",
+            "--udp",
+            "off",
+            "--http",
+            "off",
+            "--discovery",
+            "off",
+            "--rig",
+        ])
+        .arg(&path)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "exit {:?}: {stderr}", out.status);
+    // Step 0's gains for 90 Hz (democap_core::refine::alpha_beta_at of 0.7 / 0.3), a camera
+    // lost after a third of a second.
+    assert!(
+        stderr.contains("refinement at 90 Hz")
+            && stderr.contains("alpha 0.331 beta 0.049")
+            && stderr.contains("a camera lost after 30 sets"),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

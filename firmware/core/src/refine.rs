@@ -107,6 +107,13 @@
 //! The parameters were chosen on the Bandai val split with the shipped model
 //! (model/README.md, "Refinement with the cameras' rays"); it takes buffers from the caller
 //! and allocates nothing.
+//!
+//! **The rig's rate.** The settings counted in frame sets (step 0's gains, step 12's random
+//! change per set, `camera_lost_sets`) were chosen for sets 1/30 s apart
+//! ([`REFERENCE_RATE_HZ`]). Told the rig's rate ([`Refiner::set_frame_rate_hz`]: the box
+//! tells it its cameras' mode, 90 Hz say), the refinement converts them to the same filters
+//! and the same time in seconds ([`RefineConfig::at_rate`], [`alpha_beta_at`]); at 30 Hz they
+//! are the configured values bit for bit.
 
 use glam::Vec3;
 use heapless::Vec as HVec;
@@ -244,7 +251,8 @@ pub struct RefineConfig {
     /// this many frame sets in a row (0: never), the near single-camera
     /// points' cap is `single_camera_sigma_max_lost_mm` instead: the side of the body
     /// that camera saw is now seen by one camera, and the tracks from two no longer come.
-    /// A camera missing from a few sets (a late frame) does not count.
+    /// A camera missing from a few sets (a late frame) does not count. Counted at 30 Hz: at
+    /// another rig rate, as many sets as make the same time ([`RefineConfig::at_rate`]).
     pub camera_lost_sets: u16,
     /// The cap on a near single-camera point's depth error while a camera is lost, mm (0:
     /// no single-camera points then).
@@ -281,8 +289,9 @@ pub struct RefineConfig {
     pub joint_model_sigma_lost_mm: f32,
     /// **Limb filter** (step 12): the random change, from one frame set to the next, of a
     /// limb joint's motion relative to its shoulder or hip joint (a constant-velocity
-    /// Kalman filter's process noise per frame set, chosen at the rig's 30 Hz; 0: off), mm.
-    /// Faster moves are taken by `limb_filter_maneuver_gate`.
+    /// Kalman filter's process noise per frame set, chosen at the rig's 30 Hz, and at another
+    /// rate the same random acceleration, [`RefineConfig::at_rate`]; 0: off), mm. Faster
+    /// moves are taken by `limb_filter_maneuver_gate`.
     pub limb_filter_process_mm: f32,
     /// How far off a limb joint a segment fit placed is taken to be (with its spread on
     /// the segment, [`SegmentJoint::spread_mm`]), standard deviation, mm.
@@ -303,7 +312,9 @@ pub struct RefineConfig {
     /// **Smooth the model** (step 0): over the frame sets that follow one another, each of
     /// the model's markers and joints is followed by an alpha-beta filter (constant
     /// velocity): the place taken is the prediction moved by this share of the way to the
-    /// model's place (1: the model's place, off), chosen at the rig's 30 Hz.
+    /// model's place (1: the model's place, off), chosen at the rig's 30 Hz; at another rate
+    /// both gains are those of the filter whose error dies away as fast in seconds
+    /// ([`alpha_beta_at`]).
     pub model_filter_alpha: f32,
     /// The share of that step's miss the velocity per frame set takes (0: none).
     pub model_filter_beta: f32,
@@ -380,6 +391,8 @@ pub enum RefineConfigError {
     NotPositive(&'static str),
     /// The setting, and the range it must lie in.
     OutOfRange(&'static str, &'static str),
+    /// A rig frame rate the refinement cannot count sets at ([`Refiner::set_frame_rate_hz`]), Hz.
+    FrameRate(f32),
 }
 
 impl core::fmt::Display for RefineConfigError {
@@ -387,6 +400,11 @@ impl core::fmt::Display for RefineConfigError {
         match self {
             Self::NotPositive(name) => write!(f, "refine.{name} must be a positive number"),
             Self::OutOfRange(name, range) => write!(f, "refine.{name} must be {range}"),
+            Self::FrameRate(hz) => write!(
+                f,
+                "the rig's frame rate {hz} Hz: the refinement needs one above 0 and at most \
+                 {MAX_FRAME_RATE_HZ} Hz"
+            ),
         }
     }
 }
@@ -492,6 +510,105 @@ impl RefineConfig {
         }
         Ok(())
     }
+
+    /// The settings counted in frame sets, for a rig running at `frame_rate_hz`: the same
+    /// in seconds as the configured ones, chosen at [`REFERENCE_RATE_HZ`] (there they are
+    /// returned as they are, bit for bit). `frame_rate_hz` must be positive and finite
+    /// ([`Refiner::set_frame_rate_hz`] checks it).
+    pub fn at_rate(&self, frame_rate_hz: f32) -> RatedSettings {
+        let same = RatedSettings {
+            model_filter_alpha: self.model_filter_alpha,
+            model_filter_beta: self.model_filter_beta,
+            limb_filter_process_mm: self.limb_filter_process_mm,
+            limb_velocity_prior_mm2: LIMB_VELOCITY_PRIOR_MM2,
+            camera_lost_sets: self.camera_lost_sets,
+        };
+        if frame_rate_hz == REFERENCE_RATE_HZ || !(frame_rate_hz.is_finite() && frame_rate_hz > 0.0)
+        {
+            return same;
+        }
+        // The sets' interval in the reference rate's.
+        let ratio = REFERENCE_RATE_HZ / frame_rate_hz;
+        let (model_filter_alpha, model_filter_beta) =
+            alpha_beta_at(self.model_filter_alpha, self.model_filter_beta, ratio);
+        // The limb filter's state moves in mm per frame set, and its process noise is a
+        // random acceleration: per set it is that acceleration times the interval squared.
+        let ratio2 = ratio * ratio;
+        let sets = (f64::from(self.camera_lost_sets) / f64::from(ratio)).round();
+        RatedSettings {
+            model_filter_alpha,
+            model_filter_beta,
+            limb_filter_process_mm: self.limb_filter_process_mm * ratio2,
+            limb_velocity_prior_mm2: LIMB_VELOCITY_PRIOR_MM2 * ratio2,
+            camera_lost_sets: if self.camera_lost_sets == 0 {
+                0
+            } else {
+                sets.clamp(1.0, f64::from(u16::MAX)) as u16
+            },
+        }
+    }
+}
+
+/// The frame rate the settings counted in frame sets were chosen at: the simulated rig's and
+/// the datasets' (model/README.md, "Refinement with the cameras' rays"), Hz.
+pub const REFERENCE_RATE_HZ: f32 = 30.0;
+
+/// The settings counted in frame sets, at the rig's rate ([`RefineConfig::at_rate`]). The
+/// others are distances or counts of fits and are the same at every rate: the gates, sized
+/// for a motion between sets 1/30 s apart, are wider than a faster rig needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RatedSettings {
+    /// Step 0's gains: the filter whose error dies away as fast in seconds.
+    pub model_filter_alpha: f32,
+    pub model_filter_beta: f32,
+    /// Step 12's random change of a limb's motion per frame set: the same random
+    /// acceleration, mm.
+    pub limb_filter_process_mm: f32,
+    /// Step 12's variance of a new track's motion per frame set, mm^2.
+    pub limb_velocity_prior_mm2: f32,
+    /// As many frame sets as make the reference rate's `camera_lost_sets` in seconds (at
+    /// least one; 0: never).
+    pub camera_lost_sets: u16,
+}
+
+/// An alpha-beta filter's gains chosen for frame sets `1 / REFERENCE_RATE_HZ` apart, for sets
+/// `interval_ratio` times that apart: the gains whose error dies away the same in seconds.
+/// The filter's error moves by the matrix `[[1 - a, 1 - a], [-b, 1 - b]]` each set, whose
+/// eigenvalues (poles) are the roots of `z^2 - (2 - a - b) z + (1 - a)`; each pole `p` is
+/// taken to `p^interval_ratio` (a complex pair `r e^(+-i w)` to `r^k e^(+-i k w)`, a negative
+/// one to `-|p|^k`) and the gains are read back from the new roots. `alpha` 1 (the filter
+/// off) stays 1.
+pub fn alpha_beta_at(alpha: f32, beta: f32, interval_ratio: f32) -> (f32, f32) {
+    if alpha >= 1.0
+        || interval_ratio == 1.0
+        || !(interval_ratio.is_finite() && interval_ratio > 0.0)
+    {
+        return (alpha, beta);
+    }
+    let (a, b, k) = (f64::from(alpha), f64::from(beta), f64::from(interval_ratio));
+    let trace = 2.0 - a - b;
+    let det = 1.0 - a;
+    let disc = trace * trace - 4.0 * det;
+    let pow = |p: f64| {
+        if p < 0.0 {
+            -libm::pow(-p, k)
+        } else {
+            libm::pow(p, k)
+        }
+    };
+    let (trace_k, det_k) = if disc < 0.0 {
+        let r = libm::sqrt(det);
+        let w = libm::acos((trace / (2.0 * r)).clamp(-1.0, 1.0));
+        let r_k = libm::pow(r, k);
+        (2.0 * r_k * libm::cos(k * w), r_k * r_k)
+    } else {
+        let root = libm::sqrt(disc);
+        let (p1, p2) = (pow((trace + root) / 2.0), pow((trace - root) / 2.0));
+        (p1 + p2, p1 * p2)
+    };
+    let alpha_k = 1.0 - det_k;
+    let beta_k = 2.0 - alpha_k - trace_k;
+    (alpha_k as f32, beta_k.max(0.0) as f32)
 }
 
 /// What one refinement did.
@@ -608,7 +725,12 @@ pub struct Refiner {
     marker_cell: [u16; MARKER_COUNT],
     /// Step 0's filter of the model's places, markers then joints.
     model_track: [ModelTrack; KEYPOINT_COUNT],
+    /// The rig's frame rate ([`Self::set_frame_rate_hz`]), Hz.
+    frame_rate_hz: f32,
 }
+
+/// The fastest rig rate the refinement takes, Hz.
+pub const MAX_FRAME_RATE_HZ: f32 = 1000.0;
 
 /// One model keypoint's alpha-beta filter (step 0).
 #[derive(Clone, Copy, Debug, Default)]
@@ -622,24 +744,22 @@ struct ModelTrack {
 impl ModelTrack {
     /// The filtered place for the model's `place_mm` in this frame set (the filter's state
     /// moves on); a place not finite stops the filter and is returned as it is.
-    fn update(&mut self, place_mm: Vec3, cfg: &RefineConfig) -> Vec3 {
+    fn update(&mut self, place_mm: Vec3, alpha: f32, beta: f32, reset_mm: f32) -> Vec3 {
         if !place_mm.is_finite() {
             self.live = false;
             return place_mm;
         }
         let predicted = self.place_mm + self.velocity_mm;
         let miss = place_mm - predicted;
-        if !self.live
-            || miss.length_squared() > cfg.model_filter_reset_mm * cfg.model_filter_reset_mm
-        {
+        if !self.live || miss.length_squared() > reset_mm * reset_mm {
             // A first place, or a jump: started again there, at rest.
             self.velocity_mm = Vec3::ZERO;
             self.place_mm = place_mm;
             self.live = true;
             return place_mm;
         }
-        self.place_mm = predicted + miss * cfg.model_filter_alpha;
-        self.velocity_mm += miss * cfg.model_filter_beta;
+        self.place_mm = predicted + miss * alpha;
+        self.velocity_mm += miss * beta;
         self.place_mm
     }
 }
@@ -1057,7 +1177,31 @@ impl Refiner {
             joint_cell: [UNSEEN_JOINT_CELL; JOINT_COUNT],
             marker_cell: [UNSEEN_MARKER_CELL; MARKER_COUNT],
             model_track: [ModelTrack::default(); KEYPOINT_COUNT],
+            frame_rate_hz: REFERENCE_RATE_HZ,
         }
+    }
+
+    /// Tells the refinement the rig's frame rate (the default is [`REFERENCE_RATE_HZ`]):
+    /// the settings counted in frame sets are then the same in seconds
+    /// ([`RefineConfig::at_rate`]). A rate not positive, not finite or over
+    /// [`MAX_FRAME_RATE_HZ`] is refused and changes nothing.
+    pub fn set_frame_rate_hz(&mut self, frame_rate_hz: f32) -> Result<(), RefineConfigError> {
+        if !(frame_rate_hz.is_finite() && frame_rate_hz > 0.0 && frame_rate_hz <= MAX_FRAME_RATE_HZ)
+        {
+            return Err(RefineConfigError::FrameRate(frame_rate_hz));
+        }
+        self.frame_rate_hz = frame_rate_hz;
+        Ok(())
+    }
+
+    /// The rig's frame rate the refinement counts frame sets at, Hz.
+    pub fn frame_rate_hz(&self) -> f32 {
+        self.frame_rate_hz
+    }
+
+    /// The settings counted in frame sets at the rig's rate.
+    pub fn rated(&self) -> RatedSettings {
+        self.config.at_rate(self.frame_rate_hz)
     }
 
     /// Forgets what the fits taught about the subject (a new subject): the segment
@@ -1278,6 +1422,7 @@ impl Refiner {
         &mut self,
         cloud: &[CloudPoint],
         camera_centres_world_mm: &[Option<Vec3>; MAX_CAMERAS],
+        need: u16,
     ) {
         // A camera's own points: most of a live camera's are (its rays); a point fused from
         // several cameras' does not show that each of them still gives points.
@@ -1290,7 +1435,6 @@ impl Refiner {
                 self.rig_cameras |= 1 << c;
             }
         }
-        let need = self.config.camera_lost_sets;
         let mut lost = 0;
         for (c, silent) in self.camera_silent_sets.iter_mut().enumerate() {
             if self.rig_cameras & (1 << c) == 0 || seen & (1 << c) != 0 {
@@ -1444,7 +1588,8 @@ impl Refiner {
         if !follows_previous {
             self.forget();
         }
-        self.count_silent_cameras(cloud, camera_centres_world_mm);
+        let rated = self.rated();
+        self.count_silent_cameras(cloud, camera_centres_world_mm, rated.camera_lost_sets);
         let mut stats = self.triangulate(cloud, camera_centres_world_mm);
         stats.cameras_lost = self.cameras_lost;
         self.label = [None; MARKER_COUNT];
@@ -1456,11 +1601,12 @@ impl Refiner {
             self.forget();
             return stats;
         }
-        if self.config.model_filter_alpha < 1.0 {
-            let cfg = self.config;
+        if rated.model_filter_alpha < 1.0 {
+            let (alpha, beta) = (rated.model_filter_alpha, rated.model_filter_beta);
+            let reset_mm = self.config.model_filter_reset_mm;
             let tracks = self.model_track.iter_mut();
             for (p, t) in markers.iter_mut().chain(joints.iter_mut()).zip(tracks) {
-                *p = t.update(*p, &cfg);
+                *p = t.update(*p, alpha, beta, reset_mm);
             }
         }
         self.predicted = *markers;
@@ -1593,10 +1739,11 @@ impl Refiner {
         fitted: &[Option<Similarity>; JOINT_COUNT],
     ) {
         let cfg = self.config;
-        if cfg.limb_filter_process_mm <= 0.0 {
+        let rated = self.rated();
+        if rated.limb_filter_process_mm <= 0.0 {
             return;
         }
-        let q2 = cfg.limb_filter_process_mm * cfg.limb_filter_process_mm;
+        let q2 = rated.limb_filter_process_mm * rated.limb_filter_process_mm;
         let sigmas: [f32; LIMB_JOINTS.len()] =
             core::array::from_fn(|n| self.limb_sigma_mm(LIMB_JOINTS[n].0, fitted));
         for ((track, &(j, anchor)), sigma) in
@@ -1615,7 +1762,7 @@ impl Refiner {
                     velocity_mm: Vec3::ZERO,
                     p_xx: r,
                     p_xv: 0.0,
-                    p_vv: LIMB_VELOCITY_PRIOR_MM2,
+                    p_vv: rated.limb_velocity_prior_mm2,
                     live: true,
                 };
                 continue;
@@ -3333,6 +3480,226 @@ mod tests {
             reset.iter().all(|e| (e[0] - 30.0).abs() < 1e-3),
             "{reset:?}"
         );
+    }
+
+    /// Places of one keypoint `places_mm[t]` (x, mm) through step 0 alone (no camera sees
+    /// anything) at `rate_hz` (None: the refiner left at the reference rate, so the gains
+    /// chosen per 30 Hz frame set act per set at any rate); what came out, in `out`.
+    fn model_filtered(rate_hz: Option<f32>, places_mm: &[f32], out: &mut [f32]) {
+        let mut r = Refiner::new(RefineConfig::default());
+        if let Some(hz) = rate_hz {
+            assert_eq!(r.set_frame_rate_hz(hz), Ok(()));
+        }
+        for (t, (x, o)) in places_mm.iter().zip(out.iter_mut()).enumerate() {
+            let off = Vec3::new(*x, 900.0, 0.0);
+            let mut markers: [Vec3; MARKER_COUNT] =
+                core::array::from_fn(|i| Vec3::from(MARKER_TEMPLATE_MM[i]) + off);
+            let mut joints = [off; JOINT_COUNT];
+            r.refine(&[], &centres(), &mut markers, &mut joints, t > 0);
+            *o = markers[0].x - MARKER_TEMPLATE_MM[0][0];
+        }
+    }
+
+    /// Deterministic noise, uniform in [-1, 1).
+    fn noise(state: &mut u64) -> f32 {
+        *state ^= *state << 13;
+        *state ^= *state >> 7;
+        *state ^= *state << 17;
+        (*state >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+    }
+
+    #[test]
+    fn the_settings_counted_in_frame_sets_keep_their_seconds_at_another_rig_rate() {
+        let cfg = RefineConfig::default();
+        // At the reference rate: the configured values, bit for bit.
+        let same = cfg.at_rate(REFERENCE_RATE_HZ);
+        assert_eq!(
+            same,
+            RatedSettings {
+                model_filter_alpha: cfg.model_filter_alpha,
+                model_filter_beta: cfg.model_filter_beta,
+                limb_filter_process_mm: cfg.limb_filter_process_mm,
+                limb_velocity_prior_mm2: LIMB_VELOCITY_PRIOR_MM2,
+                camera_lost_sets: cfg.camera_lost_sets,
+            }
+        );
+        assert_eq!(Refiner::new(cfg).rated(), same);
+        // At 90 Hz: three times the sets before a camera is lost, a ninth of the limb's
+        // random change per set, and step 0's gains whose error moves in three sets as the
+        // reference rate's does in one (the same two poles).
+        let fast = cfg.at_rate(90.0);
+        assert_eq!(fast.camera_lost_sets, 3 * cfg.camera_lost_sets);
+        assert!((fast.limb_filter_process_mm * 9.0 - cfg.limb_filter_process_mm).abs() < 1e-5);
+        assert!((fast.limb_velocity_prior_mm2 * 9.0 - LIMB_VELOCITY_PRIOR_MM2).abs() < 1e-2);
+        let error_move = |a: f32, b: f32| {
+            let (a, b) = (f64::from(a), f64::from(b));
+            [[1.0 - a, 1.0 - a], [-b, 1.0 - b]]
+        };
+        let mul = |x: [[f64; 2]; 2], y: [[f64; 2]; 2]| {
+            core::array::from_fn::<_, 2, _>(|i| {
+                core::array::from_fn::<_, 2, _>(|j| x[i][0] * y[0][j] + x[i][1] * y[1][j])
+            })
+        };
+        let m = error_move(fast.model_filter_alpha, fast.model_filter_beta);
+        let three = mul(mul(m, m), m);
+        let one = error_move(cfg.model_filter_alpha, cfg.model_filter_beta);
+        let trace_det =
+            |m: [[f64; 2]; 2]| (m[0][0] + m[1][1], m[0][0] * m[1][1] - m[0][1] * m[1][0]);
+        let (t3, d3) = trace_det(three);
+        let (t1, d1) = trace_det(one);
+        assert!(
+            (t3 - t1).abs() < 1e-5 && (d3 - d1).abs() < 1e-5,
+            "{three:?} {one:?}"
+        );
+        assert!(fast.model_filter_alpha < cfg.model_filter_alpha);
+        // There and back, for complex poles (0.7, 0.3), real ones and negative ones.
+        for (a, b) in [(0.7f32, 0.3f32), (0.5, 0.05), (0.2, 0.01), (0.95, 1.5)] {
+            for k in [1.0f32 / 3.0, 0.25, 0.5, 2.0] {
+                let (a2, b2) = alpha_beta_at(a, b, k);
+                assert!(
+                    a2 > 0.0 && a2 < 1.0 && b2 >= 0.0 && b2 < 4.0 - 2.0 * a2,
+                    "{a2} {b2}"
+                );
+                let (a3, b3) = alpha_beta_at(a2, b2, 1.0 / k);
+                assert!(
+                    (a3 - a).abs() < 1e-4 && (b3 - b).abs() < 1e-4,
+                    "{a} {b} {k}: {a3} {b3}"
+                );
+            }
+        }
+        // Off stays off.
+        assert_eq!(alpha_beta_at(1.0, 0.3, 1.0 / 3.0), (1.0, 0.3));
+        assert_eq!(
+            RefineConfig {
+                camera_lost_sets: 0,
+                ..cfg
+            }
+            .at_rate(90.0)
+            .camera_lost_sets,
+            0
+        );
+        assert_eq!(
+            RefineConfig {
+                camera_lost_sets: 1,
+                ..cfg
+            }
+            .at_rate(15.0)
+            .camera_lost_sets,
+            1
+        );
+    }
+
+    #[test]
+    fn at_90_hz_step_0_settles_as_fast_in_seconds_and_smooths_more_of_the_models_noise() {
+        // A jump of 100 mm 0.5 s in (it settles, within 3 mm for good, in about 0.2 s at
+        // 30 Hz), then 2 s of the model's noise of up to 50 mm either way about a still place.
+        let settle_secs = |rate_hz: Option<f32>, hz: f32| {
+            let mut places = [0.0f32; 180];
+            let jump = (hz / 2.0) as usize;
+            let sets = (hz * 1.5) as usize;
+            for p in &mut places[jump..sets] {
+                *p = 100.0;
+            }
+            let mut out = [0.0f32; 180];
+            model_filtered(rate_hz, &places[..sets], &mut out[..sets]);
+            let last_off = (jump..sets).rev().find(|&t| (out[t] - 100.0).abs() > 3.0);
+            last_off.map_or(0.0, |t| (t + 1 - jump) as f32 / hz)
+        };
+        let at_30 = settle_secs(None, 30.0);
+        let at_90 = settle_secs(Some(90.0), 90.0);
+        let per_set_90 = settle_secs(None, 90.0);
+        assert!((0.1..0.4).contains(&at_30), "{at_30} s");
+        assert!(
+            (at_90 - at_30).abs() < 0.35 * at_30,
+            "{at_90} s at 90 Hz, {at_30} at 30"
+        );
+        // The gains per set at 90 Hz settle in a third of the time: they smooth less.
+        assert!(per_set_90 < 0.5 * at_30, "{per_set_90} s");
+        let rms = |rate_hz: Option<f32>, hz: f32| {
+            let sets = (hz * 2.0) as usize;
+            let mut state = 0x9e37_79b9_7f4a_7c15u64;
+            let mut places = [0.0f32; 180];
+            for p in &mut places[..sets] {
+                *p = 50.0 * noise(&mut state);
+            }
+            let mut out = [0.0f32; 180];
+            model_filtered(rate_hz, &places[..sets], &mut out[..sets]);
+            let settled = &out[sets / 4..sets];
+            sqrt(settled.iter().map(|e| e * e).sum::<f32>() / settled.len() as f32)
+        };
+        let (noise_30, noise_90, noise_per_set_90) =
+            (rms(None, 30.0), rms(Some(90.0), 90.0), rms(None, 90.0));
+        // The model's noise: 50 / sqrt(3) = 28.9 mm RMS.
+        assert!(noise_30 < 26.0, "{noise_30}");
+        assert!(
+            noise_90 < 0.8 * noise_per_set_90,
+            "{noise_90} {noise_per_set_90}"
+        );
+        assert!(noise_90 < 0.8 * noise_30, "{noise_90} {noise_30}");
+    }
+
+    #[test]
+    fn at_90_hz_the_limb_filter_smooths_more_and_a_camera_is_lost_after_as_many_seconds() {
+        // An unfitted ankle guessed 30 mm either way (uniform noise) about a still place, for
+        // 2 s: the limb filter's random change is the same acceleration at 90 Hz.
+        let rms = |rate_hz: f32, sets: usize| {
+            let mut r = Refiner::new(RefineConfig {
+                limb_filter_marker_weight: 0.0,
+                limb_filter_unfitted_sigma_mm: 30.0,
+                ..RefineConfig::default()
+            });
+            assert_eq!(r.set_frame_rate_hz(rate_hz), Ok(()));
+            let none = [None; JOINT_COUNT];
+            let mut joints = [Vec3::new(0.0, 900.0, 0.0); JOINT_COUNT];
+            let still = Vec3::new(0.0, 100.0, 0.0);
+            let mut state = 0x2545_f491_4f6c_dd1du64;
+            let mut sum = 0.0;
+            for t in 0..sets {
+                joints[joint::RIGHT_FOOT] = still + Vec3::new(30.0 * noise(&mut state), 0.0, 0.0);
+                r.filter_limbs(&mut joints, &none);
+                if t >= sets / 4 {
+                    sum += joints[joint::RIGHT_FOOT].distance_squared(still);
+                }
+            }
+            sqrt(sum / (sets - sets / 4) as f32)
+        };
+        let (at_30, at_90) = (rms(30.0, 60), rms(90.0, 180));
+        assert!(at_90 < 0.8 * at_30, "{at_90} mm at 90 Hz, {at_30} at 30");
+        // Camera 3 silent: lost after 10 sets at 30 Hz, after 30 at 90 Hz (a third of a
+        // second both).
+        let lost_after = |rate_hz: f32| {
+            let mut r = Refiner::new(RefineConfig::default());
+            assert_eq!(r.set_frame_rate_hz(rate_hz), Ok(()));
+            let cloud = [
+                seen(0, Vec3::new(0.0, 1000.0, 200.0), 0.0),
+                seen(1, Vec3::new(-600.0, 1000.0, 0.0), 0.0),
+                seen(2, Vec3::new(0.0, 1000.0, 800.0), 0.0),
+            ];
+            (1..200).find(|_| {
+                let mut markers = [Vec3::new(0.0, 1000.0, 0.0); MARKER_COUNT];
+                let mut joints = [Vec3::new(0.0, 1000.0, 0.0); JOINT_COUNT];
+                r.refine(&cloud, &centres(), &mut markers, &mut joints, true)
+                    .camera_lost()
+            })
+        };
+        assert_eq!(lost_after(30.0), Some(10));
+        assert_eq!(lost_after(90.0), Some(30));
+    }
+
+    #[test]
+    fn a_rig_rate_the_refinement_cannot_count_sets_at_is_refused_and_changes_nothing() {
+        let mut r = Refiner::new(RefineConfig::default());
+        assert_eq!(r.set_frame_rate_hz(90.0), Ok(()));
+        for hz in [0.0, -30.0, f32::NAN, f32::INFINITY, 1000.5] {
+            let e = r.set_frame_rate_hz(hz);
+            assert!(
+                matches!(e, Err(RefineConfigError::FrameRate(_))),
+                "{hz}: {e:?}"
+            );
+            assert_eq!(r.frame_rate_hz(), 90.0);
+        }
+        let message = std::format!("{}", RefineConfigError::FrameRate(0.0));
+        assert!(message.contains("frame rate 0 Hz"), "{message}");
     }
 
     #[test]

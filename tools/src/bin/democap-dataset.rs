@@ -4,7 +4,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use democap_tools::dataset::{DatasetOptions, Split, default_out_dir, generate, load_rig};
+use democap_tools::dataset::{
+    DATASET_FPS, DatasetOptions, Split, default_out_dir, generate, load_rig,
+};
 
 /// Real motion through the capture simulator into DeMoCap-style samples.
 #[derive(Parser, Debug)]
@@ -30,6 +32,10 @@ struct Args {
     /// Replace an existing split.
     #[arg(long)]
     force: bool,
+    /// Samples per second of each clip: Bandai clips (30 fps) are sampled between their
+    /// frames, the SFU take (120 Hz) at every Nth frame (a rate that divides 120).
+    #[arg(long, default_value_t = DATASET_FPS)]
+    fps: f64,
 }
 
 fn run(args: &Args) -> Result<(), (u8, String)> {
@@ -42,6 +48,7 @@ fn run(args: &Args) -> Result<(), (u8, String)> {
         seed: args.seed,
         rig,
         limit_clips: args.limit_clips,
+        fps: args.fps,
         force: args.force,
         progress: true,
     })

@@ -68,6 +68,12 @@ enum Command {
         /// first pass over the same clip taught: a saved calibration loaded, at its best).
         #[arg(long, default_value = "fresh")]
         subject: String,
+        /// The rig's rate the refinement is told, Hz: by default the split's (`index.json`'s
+        /// `fps`), as the box is told its cameras'. Another rate shows what the settings do
+        /// when the box counts frame sets at the wrong rate (30: the settings chosen for
+        /// 30 Hz sets, unconverted).
+        #[arg(long)]
+        rate_hz: Option<f32>,
     },
     /// Count the refinement's tables (visibility prior, body distances) on a split (the
     /// training split) and write them as the Rust source of `firmware/core/src/refine/tables.rs`.
@@ -152,6 +158,7 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
             every,
             config,
             subject,
+            rate_hz,
         } => {
             use democap_tools::refine::{
                 SubjectStart, camera_centres, dropped_cameras, refine_predictions_from,
@@ -177,10 +184,13 @@ fn run(cli: Cli) -> Result<(), (u8, String)> {
             };
             let rig = load_rig(rig.as_deref())?;
             let centres = camera_centres(&rig).map_err(|e| (65, e))?;
-            let truth = DatasetTruth::load(&dataset)
+            let mut truth = DatasetTruth::load(&dataset)
                 .map_err(|e| (66, e))?
                 .every(every)
                 .map_err(|e| (64, e))?;
+            if let Some(hz) = rate_hz {
+                truth.fps = hz;
+            }
             let pred = Predictions::load(&predictions).map_err(|e| (66, e))?;
             let dropped = dropped_cameras(&predictions, truth.len()).map_err(|e| (65, e))?;
             let (refined, totals) = refine_predictions_from(
