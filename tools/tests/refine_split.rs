@@ -27,14 +27,19 @@ fn temp(name: &str) -> PathBuf {
 }
 
 fn split(out: &Path) -> DatasetTruth {
+    split_at(out, 2, democap_tools::dataset::DATASET_FPS)
+}
+
+/// The first `clips` clips of val, sampled at `fps`.
+fn split_at(out: &Path, clips: usize, fps: f64) -> DatasetTruth {
     generate(&DatasetOptions {
         data_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"),
         out_dir: out.to_path_buf(),
         split: Split::Val,
         seed: 11,
         rig: RigConfig::default_rig().unwrap(),
-        limit_clips: Some(2),
-        fps: democap_tools::dataset::DATASET_FPS,
+        limit_clips: Some(clips),
+        fps,
         force: false,
         progress: false,
     })
@@ -553,19 +558,7 @@ fn what_refine_cannot_use_is_refused_by_name() {
 #[test]
 fn a_split_at_90_hz_is_refined_at_its_rate() {
     let out = temp("refine90");
-    generate(&DatasetOptions {
-        data_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"),
-        out_dir: out.clone(),
-        split: Split::Val,
-        seed: 11,
-        rig: RigConfig::default_rig().unwrap(),
-        limit_clips: Some(1),
-        fps: 90.0,
-        force: false,
-        progress: false,
-    })
-    .unwrap();
-    let mut truth = DatasetTruth::load(&out.join("val")).unwrap();
+    let mut truth = split_at(&out, 1, 90.0);
     assert_eq!(truth.fps, 90.0);
     let n = truth.len() as u64;
     assert!(n > 100, "{n} samples");
@@ -574,29 +567,16 @@ fn a_split_at_90_hz_is_refined_at_its_rate() {
     // Camera 3 gone from every sample of the clip: lost after a third of a second of
     // following samples (`camera_lost_sets`, 10 at 30 Hz), 30 sets at the split's 90 Hz.
     let without_3 = vec![0b1000u8; truth.len()];
-    let (_, at_90) = refine_predictions(
-        &truth,
-        &pred,
-        Some(&without_3),
-        &centres,
-        RefineConfig::default(),
-    )
-    .unwrap();
+    let sets_lost = |truth: &DatasetTruth| {
+        let config = RefineConfig::default();
+        let (_, totals) =
+            refine_predictions(truth, &pred, Some(&without_3), &centres, config).unwrap();
+        totals.camera_lost
+    };
+    let at_90 = sets_lost(&truth);
     // Told 30 Hz (`democap-eval refine --rate-hz 30`): ten sets, a ninth of a second.
     truth.fps = 30.0;
-    let (_, as_30) = refine_predictions(
-        &truth,
-        &pred,
-        Some(&without_3),
-        &centres,
-        RefineConfig::default(),
-    )
-    .unwrap();
-    assert_eq!(
-        (at_90.camera_lost, as_30.camera_lost),
-        (n - 29, n - 9),
-        "{at_90:?} {as_30:?}"
-    );
+    assert_eq!((at_90, sets_lost(&truth)), (n - 29, n - 9));
     // A rate the refinement cannot count at is refused, naming the split.
     truth.fps = 0.0;
     let e = refine_predictions(&truth, &pred, None, &centres, RefineConfig::default()).unwrap_err();

@@ -23,31 +23,25 @@ fn democap() -> Command {
     Command::new(env!("CARGO_BIN_EXE_democap"))
 }
 
+/// `democap run --frames FRAMES --fast` on the simulated rig, every frame set complete and
+/// nothing sent, with `extra` arguments.
+fn run_quietly(frames: &str, extra: &[&std::ffi::OsStr]) -> std::process::Output {
+    democap()
+        .args(["run", "--frames", frames, "--fast"])
+        // Every frame set complete even on a loaded machine: these check what the box says,
+        // not the set deadline (tests/tests/camera_faults.rs does).
+        .args(["--set-deadline-ms", "2000"])
+        // Not the default ports: a box running on this machine must not fail the test.
+        .args(["--udp", "off", "--http", "off", "--discovery", "off"])
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn run_on_the_simulated_rig_prints_status_and_exits_0() {
     let _cores = shared();
-    let out = democap()
-        .args([
-            "run",
-            "--frames",
-            "40",
-            "--fast",
-            "--status-interval-secs",
-            "0.2",
-            // Every frame set complete even on a loaded machine: this checks the status
-            // line, not the set deadline (tests/tests/camera_faults.rs does).
-            "--set-deadline-ms",
-            "2000",
-            // Not the default ports: a box running on this machine must not fail the test.
-            "--udp",
-            "off",
-            "--http",
-            "off",
-            "--discovery",
-            "off",
-        ])
-        .output()
-        .unwrap();
+    let out = run_quietly("40", &["--status-interval-secs".as_ref(), "0.2".as_ref()]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "exit {:?}: {stderr}", out.status);
@@ -77,25 +71,7 @@ fn a_90_hz_rig_has_the_refinement_keep_its_settings_in_seconds() {
         democap_sim::config::DEFAULT_RIG_TOML.replace("frame_rate_hz = 30", "frame_rate_hz = 90");
     assert_ne!(text, democap_sim::config::DEFAULT_RIG_TOML);
     std::fs::write(&path, text).unwrap();
-    let out = democap()
-        .args([
-            "run",
-            "--frames",
-            "3",
-            "--fast",
-            "--set-deadline-ms",
-            "2000",
-            "--udp",
-            "off",
-            "--http",
-            "off",
-            "--discovery",
-            "off",
-            "--rig",
-        ])
-        .arg(&path)
-        .output()
-        .unwrap();
+    let out = run_quietly("3", &["--rig".as_ref(), path.as_os_str()]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "exit {:?}: {stderr}", out.status);
     // Step 0's gains for 90 Hz (democap_core::refine::alpha_beta_at of 0.7 / 0.3), a camera

@@ -534,7 +534,7 @@ impl RefineConfig {
         // The limb filter's state moves in mm per frame set, and its process noise is a
         // random acceleration: per set it is that acceleration times the interval squared.
         let ratio2 = ratio * ratio;
-        let sets = (f64::from(self.camera_lost_sets) / f64::from(ratio)).round();
+        let sets = libm::round(f64::from(self.camera_lost_sets) / f64::from(ratio));
         RatedSettings {
             model_filter_alpha,
             model_filter_beta,
