@@ -1389,12 +1389,12 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         mut calibrated,
         rig_cameras,
     } = load_calibration(args.calibration.as_deref(), &nominal_models, &serials)?;
-    // A camera of the calibration missing from the start is the rig's too: the refinement
-    // counts it silent from the first set (`[refine] camera_lost_sets`).
-    // The rig's rate (the real cameras' mode, else the simulated rig's): the refinement's
-    // settings counted in frame sets keep their seconds (`Refiner::set_frame_rate_hz`).
     if let Some(r) = solver.as_mut().and_then(|s| s.refiner.as_mut()) {
+        // A camera of the calibration missing from the start is the rig's too: the
+        // refinement counts it silent from the first set (`[refine] camera_lost_sets`).
         r.add_rig_cameras(rig_cameras);
+        // The rig's rate (the real cameras' mode, else the simulated rig's): the
+        // refinement's settings counted in frame sets keep their seconds.
         r.set_frame_rate_hz(frame_rate_hz)
             .map_err(|e| AppError::Config(e.to_string()))?;
         if frame_rate_hz != democap_core::refine::REFERENCE_RATE_HZ {

@@ -1712,7 +1712,7 @@ impl Refiner {
         }
         stats.subject_taught = self.calibrate_subject(&fitted);
         if labelled > 0 {
-            self.filter_limbs(joints, &fitted);
+            self.filter_limbs(joints, &fitted, &rated);
         } else {
             self.limbs = [LimbTrack::default(); LIMB_JOINTS.len()];
         }
@@ -1732,14 +1732,15 @@ impl Refiner {
     /// `limb_filter_process_mm`), each frame set's place weighed by how far off it may be
     /// ([`Self::limb_sigma_mm`]); a place beyond `limb_filter_maneuver_gate` standard
     /// deviations of the prediction is a move, taken at once. The first frame set of a
-    /// track takes its places.
+    /// track takes its places. `rated`: the settings at the rig's rate ([`Self::rated`],
+    /// worked out once per frame set by [`Self::refine`]).
     fn filter_limbs(
         &mut self,
         joints: &mut [Vec3; JOINT_COUNT],
         fitted: &[Option<Similarity>; JOINT_COUNT],
+        rated: &RatedSettings,
     ) {
         let cfg = self.config;
-        let rated = self.rated();
         if rated.limb_filter_process_mm <= 0.0 {
             return;
         }
@@ -3654,9 +3655,10 @@ mod tests {
             let still = Vec3::new(0.0, 100.0, 0.0);
             let mut state = 0x2545_f491_4f6c_dd1du64;
             let mut sum = 0.0;
+            let rated = r.rated();
             for t in 0..sets {
                 joints[joint::RIGHT_FOOT] = still + Vec3::new(30.0 * noise(&mut state), 0.0, 0.0);
-                r.filter_limbs(&mut joints, &none);
+                r.filter_limbs(&mut joints, &none, &rated);
                 if t >= sets / 4 {
                     sum += joints[joint::RIGHT_FOOT].distance_squared(still);
                 }
@@ -3718,10 +3720,11 @@ mod tests {
             let still = Vec3::new(0.0, 100.0, 0.0);
             let kicked = still + Vec3::splat(200.0);
             let mut errors = [0.0f32; 3];
+            let rated = r.rated();
             for t in 0..33 {
                 let truth = if t < 30 { still } else { kicked };
                 joints[joint::RIGHT_FOOT] = truth;
-                r.filter_limbs(&mut joints, &none);
+                r.filter_limbs(&mut joints, &none, &rated);
                 if t < 30 {
                     assert!(joints[joint::RIGHT_FOOT].distance(truth) < 1e-2);
                 } else {
