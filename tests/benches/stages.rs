@@ -137,23 +137,32 @@ fn main() {
         let s = refiner.refine(pts, &centres, &mut m, &mut j, false);
         refined = (s.triangulated, s.single_camera, s.labelled);
     }));
+    // One row of the refinement on the same stand-ins, each call following the last or not.
+    let refine_row = |name: &'static str, r: &mut Refiner, follows: bool| {
+        time(name, 2000, || {
+            let mut m = stand_in;
+            let mut j = [centroid; JOINT_COUNT];
+            r.refine(pts, &centres, &mut m, &mut j, follows)
+        })
+    };
+    let with = |config: RefineConfig| Box::new(Refiner::new(config));
     // The same without the segments' shape matches and fits (`segment_min_markers` and
     // `segment_match_min` 0: session 42's stage), for the ratio.
-    let mut plain = Box::new(Refiner::new(RefineConfig {
+    let mut plain = with(RefineConfig {
         segment_min_markers: 0,
         segment_match_min: 0,
         ..RefineConfig::default()
-    }));
-    timings.push(time("refine: the same without segment fits", 2000, || {
-        let mut m = stand_in;
-        let mut j = [centroid; JOINT_COUNT];
-        plain.refine(pts, &centres, &mut m, &mut j, false)
-    }));
+    });
+    timings.push(refine_row(
+        "refine: the same without segment fits",
+        &mut plain,
+        false,
+    ));
     // The same with session 44's steps (no near single-camera points, no rays in the
     // segment fits, no subject calibration, the fits' joints alone: `single_camera_sigma_max_mm`,
     // `segment_fit_ray_rounds`, `subject_min_markers` and `joint_model_sigma_mm` 0, and
     // session 44's gates), for the ratio.
-    let mut before = Box::new(Refiner::new(RefineConfig {
+    let mut before = with(RefineConfig {
         single_camera_sigma_max_mm: 0.0,
         segment_fit_ray_rounds: 0,
         subject_min_markers: 0,
@@ -161,96 +170,72 @@ fn main() {
         segment_joint_spread_mm: 20.0,
         track_gate_mm: 30.0,
         ..RefineConfig::default()
-    }));
-    timings.push(time(
+    });
+    timings.push(refine_row(
         "refine: the same with session 44's steps",
-        2000,
-        || {
-            let mut m = stand_in;
-            let mut j = [centroid; JOINT_COUNT];
-            before.refine(pts, &centres, &mut m, &mut j, false)
-        },
+        &mut before,
+        false,
     ));
     // The same without the rays in the segment fits (`segment_fit_ray_rounds` 0).
-    let mut points_only = Box::new(Refiner::new(RefineConfig {
+    let mut points_only = with(RefineConfig {
         segment_fit_ray_rounds: 0,
         ..RefineConfig::default()
-    }));
-    timings.push(time(
+    });
+    timings.push(refine_row(
         "refine: the same, the fits without rays",
-        2000,
-        || {
-            let mut m = stand_in;
-            let mut j = [centroid; JOINT_COUNT];
-            points_only.refine(pts, &centres, &mut m, &mut j, false)
-        },
+        &mut points_only,
+        false,
     ));
     // The same without subject calibration (`subject_min_markers` 0).
-    let mut untaught = Box::new(Refiner::new(RefineConfig {
+    let mut untaught = with(RefineConfig {
         subject_min_markers: 0,
         ..RefineConfig::default()
-    }));
-    timings.push(time(
+    });
+    timings.push(refine_row(
         "refine: the same without subject calibration",
-        2000,
-        || {
-            let mut m = stand_in;
-            let mut j = [centroid; JOINT_COUNT];
-            untaught.refine(pts, &centres, &mut m, &mut j, false)
-        },
+        &mut untaught,
+        false,
     ));
     // The same cloud again and again, each call following the last: the tracks hold every
     // measured marker (the tracking pass and the rays of the unused points on top).
-    timings.push(time(
+    timings.push(refine_row(
         "refine: the same, following the last set (tracking)",
-        2000,
-        || {
-            let mut m = stand_in;
-            let mut j = [centroid; JOINT_COUNT];
-            refiner.refine(pts, &centres, &mut m, &mut j, true)
-        },
+        &mut refiner,
+        true,
     ));
     // The same without the limb filter (`limb_filter_process_mm` 0), for its cost.
-    let mut unfiltered = Box::new(Refiner::new(RefineConfig {
+    let mut unfiltered = with(RefineConfig {
         limb_filter_process_mm: 0.0,
         ..RefineConfig::default()
-    }));
-    timings.push(time(
+    });
+    timings.push(refine_row(
         "refine: the same, following, without the limb filter",
-        2000,
-        || {
-            let mut m = stand_in;
-            let mut j = [centroid; JOINT_COUNT];
-            unfiltered.refine(pts, &centres, &mut m, &mut j, true)
-        },
+        &mut unfiltered,
+        true,
     ));
     // The same without step 0's filter of the model's places (`model_filter_alpha` 1),
     // for its cost.
-    let mut unsmoothed = Box::new(Refiner::new(RefineConfig {
+    let mut unsmoothed = with(RefineConfig {
         model_filter_alpha: 1.0,
         ..RefineConfig::default()
-    }));
-    timings.push(time(
+    });
+    timings.push(refine_row(
         "refine: the same, following, the model unsmoothed",
-        2000,
-        || {
-            let mut m = stand_in;
-            let mut j = [centroid; JOINT_COUNT];
-            unsmoothed.refine(pts, &centres, &mut m, &mut j, true)
-        },
+        &mut unsmoothed,
+        true,
     ));
-    // The same at a 90 Hz rig (the settings counted in frame sets converted each call:
-    // `RefineConfig::at_rate`), for that cost.
-    let mut at_90 = Box::new(Refiner::new(RefineConfig::default()));
+    // The same at a 90 Hz rig (the settings counted in frame sets converted: `RefineConfig::
+    // at_rate`), for that cost.
+    let mut at_90 = with(RefineConfig::default());
     if let Err(e) = at_90.set_frame_rate_hz(90.0) {
         eprintln!("refine at 90 Hz: {e}");
         std::process::exit(70);
     }
-    timings.push(time("refine: the same, following, at 90 Hz", 2000, || {
-        let mut m = stand_in;
-        let mut j = [centroid; JOINT_COUNT];
-        at_90.refine(pts, &centres, &mut m, &mut j, true)
-    }));
+    timings.push(refine_row(
+        "refine: the same, following, at 90 Hz",
+        &mut at_90,
+        true,
+    ));
     let ncfg = NormalizationConfig::default();
     let mut normalized: Vec<Vec3> = Vec::with_capacity(256);
     timings.push(time("normalize (T_N + apply)", 2000, || {
