@@ -71,7 +71,14 @@ skip+=(--skip without_its_calibration_file_the_box_streams_flagged)
 skip+=(--skip solved_frames_carry_markers_measured_by_two_cameras
       --skip each_marker_and_joint_is_sent_with_its_chance_of_being_within_50_mm
       --skip a_camera_unplugged_for_a_while_is_refined_as_lost)
+# The lockstep test (session 54) solves twice 40 sets with the fp32 model and compares
+# what its receiver got, which stops after 5 s of silence: far past that under emulation.
+# It runs natively in tools/test.sh.
+skip+=(--skip a_lockstep_run_solves_every_set_in_order)
 if [ $quick = 1 ]; then
+    # The clip playback test (session 54) renders 180 simulated frame sets; natively in
+    # tools/test.sh.
+    skip+=(--skip a_clip_is_played_as_the_dataset_places_it)
     # Each renders hundreds of simulated frame sets, 1-6 min apiece under emulation (CI's
     # logs: 231 s, about 150 s, 113 s, 42 s, and 341 s for the control endpoint's 400
     # sets), and each runs natively in tools/test.sh. What they check on aarch64 is covered

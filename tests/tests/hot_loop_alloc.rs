@@ -10,8 +10,9 @@
 //!
 //! The same run checks that the loop streams: a UDP receiver on this thread decodes the
 //! pose frames and finds solved, labelled markers and joints with latency stamps. Shorter
-//! runs then hold the int8 model on two view threads, and the fp32 model (what `--model
-//! auto` runs on a host where tract's int8 kernel is slow), to the same rules.
+//! runs then hold the int8 model on two view threads, the fp32 model (what `--model
+//! auto` runs on a host where tract's int8 kernel is slow) and a `--lockstep` run to the
+//! same rules.
 
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
 
@@ -188,6 +189,22 @@ fn ten_thousand_frame_sets_with_the_model_allocate_nothing_outside_it() {
         report.solved
     );
     assert_eq!(report.not_solved, 0);
+
+    // `--lockstep` (capture waits for every camera and for a free box on the way to the
+    // solve thread, tools/loop-eval.sh's mode): the waiting allocates nothing either, and
+    // every set is solved.
+    let sets = democap::run::WARM_UP_FRAMES + 200;
+    let args = RunArgs {
+        frames: Some(sets),
+        lockstep: true,
+        fast: false,
+        set_deadline_ms: None,
+        ..args
+    };
+    let report = run_allocating_only_in_model_calls_from_the_pool("lockstep", &args);
+    assert_eq!(report.solved, sets);
+    assert_eq!(report.dropped_oldest, 0);
+    assert_eq!(report.incomplete_sets, 0);
 }
 
 /// Runs `args` and asserts what every shorter run asserts: no allocation on the hot path, none

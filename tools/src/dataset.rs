@@ -19,8 +19,7 @@ use democap_sim::clip::{ClipMotion, wrap_shift};
 use democap_sim::markers_file::MarkerTrajectories;
 use democap_sim::placement::joint_orientations;
 use democap_sim::points::PointSim;
-use democap_sim::rng::Rng;
-use democap_sim::subject::{Subject, estimate_stature_mm};
+use democap_sim::subject::estimate_stature_mm;
 use glam::Vec3;
 use serde_json::json;
 
@@ -35,7 +34,7 @@ pub const MAX_DATASET_FPS: f64 = 1000.0;
 
 /// Clips' hips paths are wrapped into a square of this half-size around their centre (see
 /// `ClipMotion::wrapped`), so travelling clips stay in the capture space.
-pub const WRAP_HALF_EXTENT_MM: f32 = 1000.0;
+pub use democap_sim::clip::WRAP_HALF_EXTENT_MM;
 
 /// The splits of `shared/data/README.md`, plus the SFU real-placement set.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -347,13 +346,10 @@ pub fn generate(opts: &DatasetOptions) -> Result<DatasetSummary, String> {
                 if track.is_empty() {
                     return Err(format!("{}: no frames", path.display()));
                 }
-                let source_stature = estimate_stature_mm(&track.joints_mm);
-                let mut rng = Rng::derive(opts.seed, ci as u64 + 1);
-                let subject = Subject::sample(&mut rng, source_stature);
-                let yaw = rng.range(-std::f32::consts::PI, std::f32::consts::PI);
-                let centre = Vec3::new(rng.range(-400.0, 400.0), 0.0, rng.range(-400.0, 400.0));
-                let clip =
-                    ClipMotion::new(track, subject, yaw, centre).wrapped(WRAP_HALF_EXTENT_MM);
+                // Worn and placed as `democap run --motion FILE --motion-index ci` plays it.
+                let clip = ClipMotion::as_in_split(track, opts.seed, ci as u64);
+                let subject = *clip.subject();
+                let yaw = clip.yaw_rad();
                 let first = generator.arrays.sample_clip.len();
                 let frames = (clip.duration_secs() * opts.fps).floor() as usize + 1;
                 for f in 0..frames {

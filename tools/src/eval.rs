@@ -28,8 +28,8 @@ use serde_json::Value;
 
 use crate::npy;
 
-/// The 17 joints of the joint metrics (all but the toes).
-pub const EVAL_JOINTS: [usize; 17] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 15, 16, 17];
+/// The 17 joints of the joint metrics (all but the toes; the box's status scores the same).
+pub const EVAL_JOINTS: [usize; 17] = democap_core::body::SCORED_JOINTS;
 
 /// PCK thresholds of the curve, mm.
 pub fn pck_thresholds_mm() -> Vec<f32> {

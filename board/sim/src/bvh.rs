@@ -484,6 +484,23 @@ impl JointTrack {
         self.joints_mm.is_empty()
     }
 
+    /// The 19 joints of a BVH file (gzipped or not) on either known skeleton, Bandai-Namco
+    /// or SFU ([`SkeletonMap::detect`]); a file with no frame is an error naming it.
+    pub fn read(path: &Path) -> Result<Self, BvhError> {
+        let bvh = Bvh::read(path)?;
+        let file = path.display().to_string();
+        let map = SkeletonMap::detect(&bvh, &file)?;
+        let track = Self::from_bvh(&bvh, &map);
+        if track.is_empty() {
+            return Err(BvhError {
+                file,
+                line: 0,
+                message: "no frames: nothing to play".into(),
+            });
+        }
+        Ok(track)
+    }
+
     /// Mean hips position over the clip (zero for an empty clip).
     pub fn mean_hips_mm(&self) -> Vec3 {
         self.joints_mm

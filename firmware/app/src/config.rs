@@ -15,6 +15,8 @@
 //! cameras = "auto"                       # "auto": the D415s when present, "sim", "d415"
 //! camera_mode = "848x480@90"             # the D415s' mode; the trigger pulses at its rate
 //! board = "rpi5"                         # board profile: trigger line (board/profiles)
+//! motion = "take.bvh.gz"                 # the simulated rig plays this BVH clip in a loop
+//! motion_index = 0                       # as clip N of a split made with `seed`
 //!
 //! [model]
 //! path = "model/democap-int8.onnx"       # or "off": stream the simulator's truth
@@ -80,6 +82,8 @@ struct RigSection {
     cameras: Option<String>,
     camera_mode: Option<String>,
     board: Option<String>,
+    motion: Option<PathBuf>,
+    motion_index: Option<u64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -245,6 +249,12 @@ pub fn settings(cli: &RunArgs) -> Result<Settings, AppError> {
             take!(cameras, r.cameras);
             take!(camera_mode, r.camera_mode);
             take!(board, r.board);
+            if let Some(m) = r.motion
+                && cli.motion.is_none()
+            {
+                args.motion = Some(m);
+            }
+            take!(motion_index, r.motion_index);
         }
         if let Some(o) = file.output {
             take!(udp, o.udp);

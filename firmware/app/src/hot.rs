@@ -6,14 +6,16 @@
 //! hands a [`Job`] to `democap-solve` (inference, inverse T_N, orientations, encode, send)
 //! through a [`Handoff`] of fixed capacity with a drop-oldest policy: when the solver falls
 //! behind, the oldest waiting frame set is dropped and counted, the newest always gets in, and
-//! neither side ever waits on the other for more than the consumer's poll interval.
+//! neither side ever waits on the other for more than the consumer's poll interval. A
+//! `--lockstep` run (simulated rig) waits for a free box instead ([`Handoff::acquire_waiting`]),
+//! so that every frame set is solved, in order, whatever the machine's speed.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
-use democap_core::body::{JOINT_COUNT, KEYPOINT_COUNT, MARKER_COUNT};
+use democap_core::body::{JOINT_COUNT, KEYPOINT_COUNT, MARKER_COUNT, SCORED_JOINTS};
 use democap_core::fuse::{CloudPoint, MAX_CLOUD_POINTS};
 use democap_core::normalize::Normalization;
 use democap_core::pipeline::{CloudPipeline, FrameSetStats};
@@ -50,6 +52,8 @@ struct Slots<T> {
 pub struct Handoff<T> {
     slots: Mutex<Slots<T>>,
     ready: Condvar,
+    /// Signalled when the consumer gives a box back (for [`Handoff::acquire_waiting`]).
+    freed: Condvar,
     pub counters: HandoffCounters,
 }
 
@@ -73,6 +77,7 @@ impl<T> Handoff<T> {
                 closed: false,
             }),
             ready: Condvar::new(),
+            freed: Condvar::new(),
             counters: HandoffCounters::default(),
         }
     }
@@ -86,6 +91,24 @@ impl<T> Handoff<T> {
         let b = s.ready.pop_front()?;
         self.counters.dropped_oldest.fetch_add(1, Ordering::Relaxed);
         Some(b)
+    }
+
+    /// A free box, waiting at most `timeout` for the consumer to give one back: never drops
+    /// a waiting box (`--lockstep`). `None` on timeout or once closed.
+    pub fn acquire_waiting(&self, timeout: Duration) -> Option<Box<T>> {
+        let deadline = Instant::now() + timeout;
+        let mut s = self.slots.lock().ok()?;
+        loop {
+            if let Some(b) = s.free.pop() {
+                return Some(b);
+            }
+            if s.closed {
+                return None;
+            }
+            let left = deadline.checked_duration_since(Instant::now())?;
+            let (guard, _) = self.freed.wait_timeout(s, left).ok()?;
+            s = guard;
+        }
     }
 
     /// Publishes a filled box.
@@ -121,6 +144,7 @@ impl<T> Handoff<T> {
     pub fn release(&self, b: Box<T>) {
         if let Ok(mut s) = self.slots.lock() {
             s.free.push(b);
+            self.freed.notify_one();
         }
     }
 
@@ -129,6 +153,7 @@ impl<T> Handoff<T> {
         if let Ok(mut s) = self.slots.lock() {
             s.closed = true;
             self.ready.notify_all();
+            self.freed.notify_all();
         }
     }
 
@@ -332,17 +357,89 @@ impl Solver {
         Ok(())
     }
 
-    /// Mean marker and joint error against the job's truth, mm (NaN without truth).
-    pub fn truth_errors_mm(&self, job: &Job) -> (f32, f32) {
+    /// The last solved set against the job's truth (`None` without truth): the mean marker
+    /// error, and the scored joints' (democap-eval's MPJPE of one sample) with how many
+    /// are within 50 mm (its PCK3D@50).
+    pub fn truth_errors(&self, job: &Job) -> Option<TruthErrors> {
         if !job.has_truth {
-            return (f32::NAN, f32::NAN);
+            return None;
         }
-        let mean = |a: &[Vec3], b: &[Vec3]| {
-            a.iter().zip(b).map(|(p, t)| p.distance(*t)).sum::<f32>() / a.len() as f32
+        let markers = self
+            .markers
+            .iter()
+            .zip(&job.truth_markers_mm)
+            .map(|(p, t)| p.distance(*t))
+            .sum::<f32>()
+            / MARKER_COUNT as f32;
+        let (mut joints, mut within) = (0.0f32, 0u32);
+        for j in SCORED_JOINTS {
+            let e = self.joints[j].distance(job.truth_joints_mm[j]);
+            joints += e;
+            within += u32::from(e <= PCK_THRESHOLD_MM);
+        }
+        Some(TruthErrors {
+            marker_mm: markers,
+            joint_mm: joints / SCORED_JOINTS.len() as f32,
+            joints_within_50mm: within,
+        })
+    }
+}
+
+/// DeMoCap's PCK3D threshold, mm.
+pub const PCK_THRESHOLD_MM: f32 = 50.0;
+
+/// One solved set against the simulator's truth ([`Solver::truth_errors`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TruthErrors {
+    pub marker_mm: f32,
+    /// The mean over the 17 scored joints (`democap_core::body::SCORED_JOINTS`).
+    pub joint_mm: f32,
+    /// Of those 17, the ones within [`PCK_THRESHOLD_MM`].
+    pub joints_within_50mm: u32,
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use std::sync::Arc;
+
+    #[test]
+    fn waiting_for_a_free_box_drops_nothing_and_returns_when_the_consumer_gives_one_back() {
+        let h = Arc::new(Handoff::new(2, || Box::new(0u32)));
+        for k in 1..=2 {
+            let mut b = h.acquire_waiting(Duration::from_millis(10)).unwrap();
+            *b = k;
+            h.publish(b);
+        }
+        // Both boxes wait for the consumer: no free one within the timeout, none dropped.
+        assert!(h.acquire_waiting(Duration::from_millis(30)).is_none());
+        assert_eq!(h.counters.dropped_oldest.load(Ordering::Relaxed), 0);
+        let consumer = {
+            let h = h.clone();
+            std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_millis(20));
+                let b = h.take(Duration::from_secs(1)).unwrap();
+                let first = *b;
+                h.release(b);
+                first
+            })
         };
-        (
-            mean(&self.markers, &job.truth_markers_mm),
-            mean(&self.joints, &job.truth_joints_mm),
-        )
+        let b = h.acquire_waiting(Duration::from_secs(5)).unwrap();
+        // The oldest was consumed, in order; the newer one still waits.
+        assert_eq!(consumer.join().unwrap(), 1);
+        let second = h.take(Duration::from_millis(10)).unwrap();
+        assert_eq!(*second, 2);
+        assert_eq!(h.counters.dropped_oldest.load(Ordering::Relaxed), 0);
+        h.release(second);
+        h.release(b);
+        // The drop-oldest acquire, for contrast, takes a waiting box when none is free.
+        let (a, c) = (h.acquire().unwrap(), h.acquire().unwrap());
+        h.publish(a);
+        h.publish(c);
+        let _ = h.acquire().unwrap();
+        assert_eq!(h.counters.dropped_oldest.load(Ordering::Relaxed), 1);
+        h.close();
+        assert!(h.acquire_waiting(Duration::from_secs(1)).is_none());
     }
 }

@@ -70,6 +70,22 @@ pub struct RunArgs {
     /// Run as fast as the CPU allows instead of at the camera rate.
     #[arg(long)]
     pub fast: bool,
+    /// Simulated rig only: each frame set waits for all its cameras and for a free place
+    /// on the way to the solve thread, so no set is dropped or incomplete and a run gives
+    /// the same output for a seed on any machine (as fast as the CPU allows, not at the
+    /// camera rate). For measuring the whole loop; ends with its error against the truth.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Motion for the simulated rig: a BVH file (gzipped or not; the Bandai-Namco or the
+    /// SFU skeleton), played in a loop by the subject democap-dataset draws for clip
+    /// `--motion-index` of a split made with this run's seed, and placed as it places that
+    /// clip. Without it, a procedural walk.
+    #[arg(long)]
+    pub motion: Option<PathBuf>,
+    /// The clip's index in a split (its place in the split's index.json) whose subject,
+    /// heading and place `--motion` gets.
+    #[arg(long, default_value_t = 0)]
+    pub motion_index: u64,
     /// Turn every simulated noise source off.
     #[arg(long)]
     pub no_noise: bool,
@@ -131,6 +147,9 @@ impl Default for RunArgs {
             set_deadline_ms: None,
             sim_fault: Vec::new(),
             fast: false,
+            lockstep: false,
+            motion: None,
+            motion_index: 0,
             no_noise: false,
             seed: None,
             status_interval_secs: 1.0,

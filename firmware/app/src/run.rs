@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use democap_board::MonotonicClock;
 use democap_calib::bump::BumpMonitor;
 use democap_calib::file::CalibrationFile;
-use democap_core::body::{JOINT_COUNT, MARKER_COUNT};
+use democap_core::body::{JOINT_COUNT, MARKER_COUNT, SCORED_JOINTS};
 use democap_core::frame::{CameraModel, DepthFrame, IrFrame};
 use democap_core::osc::{self, MAX_OSC_BYTES};
 use democap_core::pipeline::{
@@ -30,9 +30,11 @@ use democap_core::wire::{
 };
 use democap_sim::CameraTruth;
 use democap_sim::body::BodyPose;
+use democap_sim::bvh::JointTrack;
+use democap_sim::clip::ClipMotion;
 use democap_sim::eval::match_cloud;
 use democap_sim::placement::joint_orientations;
-use democap_sim::{NoiseConfig, ProceduralWalk, RigConfig, SimRig};
+use democap_sim::{MotionSource, NoiseConfig, ProceduralWalk, RigConfig, SimRig};
 use glam::Vec3;
 
 use crate::capture::{CameraThreads, Collected, Fault};
@@ -254,6 +256,8 @@ struct EmitStats {
     marker_error_mm_sum: f64,
     joint_error_mm_sum: f64,
     error_frames: u64,
+    /// The scored joints within 50 mm of the truth, summed over the same sets.
+    joints_within_50mm: u64,
     /// Markers the refinement placed on measured points (two cameras' rays, or a camera's
     /// own point near it), summed over the solved sets.
     measured_markers: u64,
@@ -297,6 +301,7 @@ impl Default for EmitStats {
             marker_error_mm_sum: 0.0,
             joint_error_mm_sum: 0.0,
             error_frames: 0,
+            joints_within_50mm: 0,
             measured_markers: 0,
             single_camera_markers: 0,
             camera_lost_sets: 0,
@@ -343,9 +348,14 @@ pub struct RunReport {
     pub model_failures: u64,
     pub dropped_oldest: u64,
     pub mean_model_ms: f64,
-    /// Mean error of the solved markers / joints against the simulator's truth, mm.
+    /// Mean error of the solved markers / the 17 scored joints against the simulator's
+    /// truth, mm (democap-eval's MPMPE and MPJPE over the solved sets).
     pub marker_error_mm: f64,
     pub joint_error_mm: f64,
+    /// The share of those joints within 50 mm (PCK3D@50), 0..1.
+    pub joint_pck50: f64,
+    /// The solved sets those are over.
+    pub truth_sets: u64,
     /// Mean number of markers per solved set that the refinement placed on measured points:
     /// where two cameras' rays meet, or on a camera's own point near it (0 with
     /// `--no-refine`).
@@ -533,7 +543,12 @@ fn prepare_reload(
     let new = crate::config::settings(cli)?;
     let (a, r) = (&new.args, &running.args);
     let mut restart = Vec::new();
-    if a.rig != r.rig || a.seed != r.seed || a.no_noise != r.no_noise {
+    if a.rig != r.rig
+        || a.seed != r.seed
+        || a.no_noise != r.no_noise
+        || a.motion != r.motion
+        || a.motion_index != r.motion_index
+    {
         restart.push("rig");
     }
     if a.cameras != r.cameras || a.camera_mode != r.camera_mode || a.board != r.board {
@@ -743,6 +758,37 @@ pub const WARM_UP_FRAMES: u64 = 100;
 /// Boxes in the capture -> solve hand-off: one being filled, one being solved, one waiting.
 const HANDOFF_CAPACITY: usize = 3;
 
+/// How long a `--lockstep` frame set waits for a camera's frame, and for a free place on
+/// the way to the solve thread, before the run stops with an error naming which.
+pub const LOCKSTEP_WAIT: Duration = Duration::from_secs(60);
+
+/// The simulated rig's motion: `--motion`'s clip, placed as clip `--motion-index` of a
+/// split made with `seed` (`ClipMotion::as_in_split`), in a loop; else the procedural walk.
+fn sim_motion(args: &RunArgs, seed: u64) -> Result<Arc<dyn MotionSource>, AppError> {
+    let Some(path) = &args.motion else {
+        return Ok(Arc::new(ProceduralWalk::new(seed)));
+    };
+    if !path.is_file() {
+        return Err(AppError::Input(format!(
+            "--motion {}: no such file (a BVH clip, gzipped or not)",
+            path.display()
+        )));
+    }
+    let track = JointTrack::read(path).map_err(|e| AppError::Data(format!("--motion: {e}")))?;
+    let frames = track.len();
+    let clip = ClipMotion::as_in_split(track, seed, args.motion_index).looped();
+    eprintln!(
+        "democap: simulated motion {} ({frames} frames, {:.1} s, looped), worn and placed as \
+         clip {} of a split made with seed {seed}: stature {:.0} mm, heading {:.0} degrees",
+        path.display(),
+        clip.duration_secs(),
+        args.motion_index,
+        clip.subject().stature_mm,
+        clip.yaw_rad().to_degrees()
+    );
+    Ok(Arc::new(clip))
+}
+
 /// A reset or a calibration the control endpoint asked for, applied to the refinement
 /// before the next frame set, and what `GET /subject` reads updated at once (before the
 /// count the status shows, so a client that sees the count reads the new calibration);
@@ -833,9 +879,9 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
             *g = Some(r.subject());
         }
         let errors = if solved {
-            solver.truth_errors_mm(&job)
+            solver.truth_errors(&job)
         } else {
-            (f32::NAN, f32::NAN)
+            None
         };
         job.frame.stamps.solved_offset_nanos = (clock
             .now_nanos()
@@ -855,9 +901,13 @@ fn solve_loop(mut solver: Solver, handoff: Arc<Handoff<Job>>, mut emitter: Emitt
                     st.judged_sets += 1;
                     st.joint_confidence_sum += f64::from(solver.last_joint_confidence);
                 }
-                if errors.0.is_finite() && errors.1.is_finite() {
-                    st.marker_error_mm_sum += errors.0 as f64;
-                    st.joint_error_mm_sum += errors.1 as f64;
+                if let Some(e) = errors
+                    && e.marker_mm.is_finite()
+                    && e.joint_mm.is_finite()
+                {
+                    st.marker_error_mm_sum += f64::from(e.marker_mm);
+                    st.joint_error_mm_sum += f64::from(e.joint_mm);
+                    st.joints_within_50mm += u64::from(e.joints_within_50mm);
                     st.error_frames += 1;
                 }
                 if solved_here >= WARM_UP_FRAMES {
@@ -1059,7 +1109,29 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         .iter()
         .map(|f| Fault::parse(f))
         .collect::<Result<Vec<_>, _>>()?;
+    if args.lockstep {
+        if let Some(f) = args
+            .sim_fault
+            .iter()
+            .zip(&faults)
+            .find(|(_, f)| matches!(f, Fault::Unplug { .. }))
+        {
+            return Err(AppError::Config(format!(
+                "--lockstep: --sim-fault {} brings the camera back after a wall-clock time, \
+                 which a lockstep run does not keep; camN:stall@K (the camera gone from frame \
+                 set K on) is the fault a lockstep run can replay",
+                f.0
+            )));
+        }
+        if let Some(ms) = args.set_deadline_ms {
+            return Err(AppError::Config(format!(
+                "--lockstep waits for every camera of every frame set: the set deadline \
+                 --set-deadline-ms {ms} (rig.set_deadline_ms) does not apply; leave it out"
+            )));
+        }
+    }
     let set_deadline = match args.set_deadline_ms {
+        None if args.lockstep => LOCKSTEP_WAIT,
         None => Duration::from_secs_f64(0.9 / cfg.frame_rate_hz as f64),
         Some(ms) if ms.is_finite() && ms > 0.0 && ms <= 10_000.0 => {
             Duration::from_secs_f64(ms / 1e3)
@@ -1340,8 +1412,8 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     });
     let seed = cfg.seed;
     let mut frame_rate_hz = cfg.frame_rate_hz;
-    let mut rig = SimRig::new(cfg, Arc::new(ProceduralWalk::new(seed)))
-        .map_err(|e| AppError::Config(e.to_string()))?;
+    let motion = sim_motion(args, seed)?;
+    let mut rig = SimRig::new(cfg, motion).map_err(|e| AppError::Config(e.to_string()))?;
     let mut nominal_models = rig.camera_models();
     let mut serials: Vec<(u8, String)> = nominal_models
         .iter()
@@ -1353,6 +1425,18 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let mut real_rig = None;
     let mut loopback = None;
     if let Some((up, trigger, setup, _failed, monitor)) = real {
+        for (asked, flag) in [
+            (args.motion.is_some(), "--motion (rig.motion)"),
+            (args.lockstep, "--lockstep"),
+        ] {
+            if asked {
+                return Err(AppError::Config(format!(
+                    "{flag} drives the simulated rig, but this run uses the {} D415s on the \
+                     bus: add --cameras sim (rig.cameras = \"sim\")",
+                    up.len()
+                )));
+            }
+        }
         loopback = monitor;
         // Camera ids: the calibration file's, by serial, so a rig that starts with a camera
         // missing keeps its numbering; else the order on the bus.
@@ -1588,10 +1672,25 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let watchdog_every = notifier.watchdog_interval();
     let mut next_watchdog = Instant::now();
     let (mut published_at_ping, mut emitted_at_ping) = (0u64, 0u64);
+    // Why a --lockstep run stopped before its end (a camera or the solve thread silent).
+    let mut lockstep_failure: Option<String> = None;
+    // A --lockstep run does not wait for a camera stalled by a fault (camN:stall@K) from set
+    // K on: it is missing from those sets, as a set's deadline would find it.
+    let stalled_from: Vec<Option<u64>> = (0..cams.len())
+        .map(|slot| {
+            faults.iter().find_map(|f| match f {
+                Fault::Stall {
+                    slot: s,
+                    after_frames,
+                } if *s == slot => Some(*after_frames),
+                _ => None,
+            })
+        })
+        .collect();
     while !stop.load(Ordering::Relaxed) && args.frames.is_none_or(|n| total < n) {
         // The GPIO trigger sleeps to its own absolute deadlines; the simulated one is paced
         // here.
-        if !args.fast && simulated {
+        if !args.fast && !args.lockstep && simulated {
             let deadline = wall + period.mul_f64(total as f64);
             if let Some(wait) = deadline.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
@@ -1622,7 +1721,12 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         // Assemble this pulse's frame set: each camera's frame of this pulse (by its own
         // clock), until the deadline; older frames are late and dropped.
         let deadline = t0 + set_deadline;
+        let stalled = |slot: usize| stalled_from[slot].is_some_and(|k| pulse.index >= k);
         for (slot, c) in collected.iter_mut().enumerate() {
+            if args.lockstep && stalled(slot) {
+                *c = Collected::Missing;
+                continue;
+            }
             let g = &mut grouper;
             let misses = &mut sync_misses[slot];
             *c = cams.collect(
@@ -1637,6 +1741,20 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 },
                 &mut late_frames[slot],
             );
+        }
+        if args.lockstep
+            && let Some(slot) = collected
+                .iter()
+                .enumerate()
+                .position(|(slot, c)| matches!(c, Collected::Missing) && !stalled(slot))
+        {
+            lockstep_failure = Some(format!(
+                "--lockstep: camera {slot} ({}) gave no frame for pulse {} within {} s",
+                names.get(slot).map_or("?", String::as_str),
+                pulse.index,
+                LOCKSTEP_WAIT.as_secs()
+            ));
+            break;
         }
         let frames_nanos = clock.now_nanos();
         let t1 = Instant::now();
@@ -1703,9 +1821,24 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         frame.stamps.trigger_nanos = trigger_nanos;
         frame.stamps.last_frame_offset_nanos = (frames_nanos - trigger_nanos) as u32;
         frame.stamps.solved_offset_nanos = (solved_nanos - trigger_nanos) as u32;
+        let job = if emitter.is_some() {
+            None
+        } else if args.lockstep {
+            let job = handoff.acquire_waiting(LOCKSTEP_WAIT);
+            if job.is_none() {
+                lockstep_failure = Some(format!(
+                    "--lockstep: the solve thread took no frame set for {} s",
+                    LOCKSTEP_WAIT.as_secs()
+                ));
+                break;
+            }
+            job
+        } else {
+            handoff.acquire()
+        };
         if let Some(e) = emitter.as_mut() {
             e.emit(flags | FLAG_SIMULATED_TRUTH, &mut frame, &clock);
-        } else if let Some(mut job) = handoff.acquire() {
+        } else if let Some(mut job) = job {
             job.sequence = total as u32;
             job.flags = flags;
             job.stats = stats;
@@ -2069,6 +2202,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let mut emitter = emitter;
     emitter.stop_recording();
     shared.stop.store(true, Ordering::Relaxed);
+    if let Some(why) = lockstep_failure {
+        return Err(AppError::Internal(why));
+    }
     let report = match emit_stats.lock() {
         Ok(st) => {
             let window = st.latencies[..st.len].to_vec();
@@ -2083,6 +2219,9 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
                 mean_model_ms: st.per_solved(st.model_nanos) / 1e6,
                 marker_error_mm: st.marker_error_mm_sum / st.error_frames.max(1) as f64,
                 joint_error_mm: st.joint_error_mm_sum / st.error_frames.max(1) as f64,
+                joint_pck50: st.joints_within_50mm as f64
+                    / (st.error_frames.max(1) * SCORED_JOINTS.len() as u64) as f64,
+                truth_sets: st.error_frames,
                 measured_markers_per_set: st.per_solved(st.measured_markers),
                 single_camera_markers_per_set: st.per_solved(st.single_camera_markers),
                 sets_with_a_camera_lost: st.camera_lost_sets,
@@ -2159,6 +2298,21 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
         report.processing_ms_p99,
         report.processing_ms_max,
     );
+    if report.truth_sets > 0 {
+        eprintln!(
+            "democap: against the simulator's truth over {} solved sets{}: joints {:.2} mm \
+             (the 17 scored, as democap-eval's MPJPE), {:.1} % within 50 mm, markers {:.2} mm",
+            report.truth_sets,
+            if args.lockstep {
+                " (lockstep: every set, in order)"
+            } else {
+                ""
+            },
+            report.joint_error_mm,
+            100.0 * report.joint_pck50,
+            report.marker_error_mm
+        );
+    }
     Ok(report)
 }
 

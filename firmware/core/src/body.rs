@@ -8,6 +8,9 @@ pub const JOINT_COUNT: usize = 19;
 /// Keypoints the network predicts: markers then joints.
 pub const KEYPOINT_COUNT: usize = MARKER_COUNT + JOINT_COUNT;
 
+/// The 17 joints DeMoCap's joint metrics score (MPJPE, PCK3D): all but the two toes.
+pub const SCORED_JOINTS: [usize; 17] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 15, 16, 17];
+
 /// Marker labels in the paper's order.
 pub const MARKER_LABELS: [&str; MARKER_COUNT] = [
     "ARIEL", "C7", "CLAV", "LANK", "LBHD", "LBSH", "LBWT", "LELB", "LFHD", "LFRM", "LFSH", "LFWT",
@@ -114,5 +117,11 @@ mod tests {
         }
         assert_eq!(joint_index("LeftToeBase"), Some(joint::LEFT_TOE_BASE));
         assert_eq!(marker_index("NOPE"), None);
+    }
+
+    #[test]
+    fn the_scored_joints_are_every_joint_but_the_toes_once_each() {
+        let expected = (0..JOINT_COUNT).filter(|j| !JOINT_NAMES[*j].ends_with("ToeBase"));
+        assert!(SCORED_JOINTS.iter().copied().eq(expected));
     }
 }
