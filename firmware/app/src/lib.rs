@@ -70,10 +70,11 @@ pub struct RunArgs {
     /// Run as fast as the CPU allows instead of at the camera rate.
     #[arg(long)]
     pub fast: bool,
-    /// Simulated rig only: each frame set waits for all its cameras and for a free place
-    /// on the way to the solve thread, so no set is dropped or incomplete and a run gives
-    /// the same output for a seed on any machine (as fast as the CPU allows, not at the
-    /// camera rate). For measuring the whole loop; ends with its error against the truth.
+    /// Simulated rig only: each frame set waits for all its cameras (but one stalled by
+    /// `--sim-fault camN:stall@K`, left out from set K on) and for a free place on the way
+    /// to the solve thread, so no set is dropped or cut short and a run gives the same
+    /// output for a seed on any machine (as fast as the CPU allows, not at the camera
+    /// rate). For measuring the whole loop; ends with its error against the truth.
     #[arg(long)]
     pub lockstep: bool,
     /// Motion for the simulated rig: a BVH file (gzipped or not; the Bandai-Namco or the
