@@ -75,6 +75,9 @@ skip+=(--skip solved_frames_carry_markers_measured_by_two_cameras
 # what its receiver got, which stops after 5 s of silence: far past that under emulation.
 # It runs natively in tools/test.sh.
 skip+=(--skip a_lockstep_run_solves_every_set_in_order)
+# Its accuracy test solves 166 sets with the fp32 model (about 12 s a call under
+# emulation); natively in tools/test.sh.
+skip+=(--skip through_the_whole_loop_the_refinement_brings)
 if [ $quick = 1 ]; then
     # The clip playback test (session 54) renders 180 simulated frame sets; natively in
     # tools/test.sh.

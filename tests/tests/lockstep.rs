@@ -2,7 +2,8 @@
 //! solves every frame set, in order, none dropped or incomplete, and gives the same frames
 //! for a seed twice; `--motion` plays a recorded clip worn and placed as democap-dataset
 //! places that clip in its split. `tools/loop-eval.sh` uses both to score the whole loop on
-//! a split (docs/accuracy.md, "The whole loop"); that scoring is not repeated here.
+//! a split (docs/accuracy.md, "The whole loop"); here one val clip is held to a bound, with
+//! the refinement and without.
 
 #![allow(clippy::unwrap_used, clippy::panic)] // test code: a panic is a failed test
 
@@ -347,4 +348,55 @@ fn a_lockstep_run_leaves_a_stalled_camera_out_from_its_set_on_and_waits_for_the_
     assert_eq!(report.camera_missing, [0, 0, 15, 0]);
     assert_eq!(report.incomplete_sets, 15);
     assert_eq!(report.camera_late, [0, 0, 0, 0]);
+}
+
+#[test]
+fn through_the_whole_loop_the_refinement_brings_a_val_clip_to_within_25_mm() {
+    // A val clip (a bye-bye wave, 83 frame sets), rendered, detected, solved by the fp32
+    // model and refined, as `tools/loop-eval.sh` plays it (session 54: 15.6 mm refined,
+    // 82.9 mm the model alone): the refinement's wiring in the box, judged by its result.
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut clips: Vec<PathBuf> = std::fs::read_dir(data().join("bandai/val"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(".bvh.gz"))
+        .collect();
+    clips.sort();
+    let index = clips
+        .iter()
+        .position(|p| p.ends_with("dataset-1_byebye_feminine_001.bvh.gz"))
+        .unwrap();
+    let run = |no_refine: bool| {
+        democap::run::run_with_report(&RunArgs {
+            frames: Some(83),
+            model: FP32_MODEL.into(),
+            no_refine,
+            lockstep: true,
+            motion: Some(clips[index].clone()),
+            motion_index: index as u64,
+            udp: "off".into(),
+            http: "off".into(),
+            discovery: "off".into(),
+            status_interval_secs: 60.0,
+            ..RunArgs::default()
+        })
+        .unwrap()
+    };
+    let refined = run(false);
+    let alone = run(true);
+    for r in [&refined, &alone] {
+        assert_eq!(r.truth_sets, 83);
+    }
+    assert!(
+        refined.joint_error_mm < 25.0 && refined.joint_pck50 > 0.85,
+        "refined: {} mm, {} within 50 mm",
+        refined.joint_error_mm,
+        refined.joint_pck50
+    );
+    assert!(
+        refined.joint_error_mm < 0.5 * alone.joint_error_mm,
+        "refined {} mm against the model alone {} mm",
+        refined.joint_error_mm,
+        alone.joint_error_mm
+    );
 }
