@@ -27,9 +27,9 @@ fn data() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data")
 }
 
-/// The test split's clips, sorted as democap-dataset sorts them.
-fn test_clips() -> Vec<PathBuf> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(data().join("bandai/test"))
+/// A Bandai split's clips, sorted as democap-dataset sorts them.
+fn clips_of(split: &str) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(data().join("bandai").join(split))
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.to_string_lossy().ends_with(".bvh.gz"))
@@ -140,7 +140,7 @@ fn a_lockstep_run_solves_every_set_in_order_and_sends_the_same_frames_twice_and_
 #[test]
 fn a_clip_is_played_as_the_dataset_places_it_and_loops() {
     // A walk: it ends far from where it starts, so the loop's jump back is seen.
-    let clips = test_clips();
+    let clips = clips_of("test");
     let index = clips
         .iter()
         .position(|p| p.to_string_lossy().contains("_walk_"))
@@ -356,12 +356,7 @@ fn through_the_whole_loop_the_refinement_brings_a_val_clip_to_within_25_mm() {
     // model and refined, as `tools/loop-eval.sh` plays it (session 54: 15.6 mm refined,
     // 82.9 mm the model alone): the refinement's wiring in the box, judged by its result.
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let mut clips: Vec<PathBuf> = std::fs::read_dir(data().join("bandai/val"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.to_string_lossy().ends_with(".bvh.gz"))
-        .collect();
-    clips.sort();
+    let clips = clips_of("val");
     let index = clips
         .iter()
         .position(|p| p.ends_with("dataset-1_byebye_feminine_001.bvh.gz"))
