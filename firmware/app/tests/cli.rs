@@ -23,6 +23,22 @@ fn democap() -> Command {
     Command::new(env!("CARGO_BIN_EXE_democap"))
 }
 
+/// The default rig file with `from` replaced by `to`, written as `rig.toml` in a fresh
+/// folder named for `tag`: (the folder, the file).
+fn rig_file_with(tag: &str, from: &str, to: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let dir = std::env::temp_dir().join(format!("democap-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("rig.toml");
+    let text = democap_sim::config::DEFAULT_RIG_TOML.replace(from, to);
+    assert_ne!(
+        text,
+        democap_sim::config::DEFAULT_RIG_TOML,
+        "no {from:?} in the rig"
+    );
+    std::fs::write(&path, text).unwrap();
+    (dir, path)
+}
+
 /// `democap run --frames FRAMES --fast` on the simulated rig, every frame set complete and
 /// nothing sent, with `extra` arguments.
 fn run_quietly(frames: &str, extra: &[&std::ffi::OsStr]) -> std::process::Output {
@@ -64,13 +80,7 @@ fn run_on_the_simulated_rig_prints_status_and_exits_0() {
 #[test]
 fn a_90_hz_rig_has_the_refinement_keep_its_settings_in_seconds() {
     let _cores = shared();
-    let dir = std::env::temp_dir().join(format!("democap-cli90-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("rig90.toml");
-    let text =
-        democap_sim::config::DEFAULT_RIG_TOML.replace("frame_rate_hz = 30", "frame_rate_hz = 90");
-    assert_ne!(text, democap_sim::config::DEFAULT_RIG_TOML);
-    std::fs::write(&path, text).unwrap();
+    let (dir, path) = rig_file_with("cli90", "frame_rate_hz = 30", "frame_rate_hz = 90");
     let out = run_quietly("3", &["--rig".as_ref(), path.as_os_str()]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "exit {:?}: {stderr}", out.status);
@@ -88,11 +98,7 @@ fn a_90_hz_rig_has_the_refinement_keep_its_settings_in_seconds() {
 #[test]
 fn a_bad_rig_file_exits_78_naming_the_key() {
     let _cores = shared();
-    let dir = std::env::temp_dir().join(format!("democap-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("rig.toml");
-    let text = democap_sim::config::DEFAULT_RIG_TOML.replace("fx = 640.0", "fx = -1.0");
-    std::fs::write(&path, text).unwrap();
+    let (dir, path) = rig_file_with("cli", "fx = 640.0", "fx = -1.0");
     let out = democap()
         .args(["run", "--frames", "1", "--rig"])
         .arg(&path)
@@ -111,6 +117,7 @@ fn a_bad_rig_file_exits_78_naming_the_key() {
     assert_eq!(out.status.code(), Some(66));
     let out = democap().args(["run", "--frames", "x"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
