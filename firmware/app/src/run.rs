@@ -1412,6 +1412,22 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     });
     let seed = cfg.seed;
     let mut frame_rate_hz = cfg.frame_rate_hz;
+    // The simulated rig's own options, refused before anything is read for them when the
+    // D415s are in use.
+    if let Some((up, ..)) = &real {
+        for (asked, flag) in [
+            (args.motion.is_some(), "--motion (rig.motion)"),
+            (args.lockstep, "--lockstep"),
+        ] {
+            if asked {
+                return Err(AppError::Config(format!(
+                    "{flag} drives the simulated rig, but this run uses the {} D415s on the \
+                     bus: add --cameras sim (rig.cameras = \"sim\")",
+                    up.len()
+                )));
+            }
+        }
+    }
     let motion = sim_motion(args, seed)?;
     let mut rig = SimRig::new(cfg, motion).map_err(|e| AppError::Config(e.to_string()))?;
     let mut nominal_models = rig.camera_models();
@@ -1425,18 +1441,6 @@ pub fn run_with_report(cli: &RunArgs) -> Result<RunReport, AppError> {
     let mut real_rig = None;
     let mut loopback = None;
     if let Some((up, trigger, setup, _failed, monitor)) = real {
-        for (asked, flag) in [
-            (args.motion.is_some(), "--motion (rig.motion)"),
-            (args.lockstep, "--lockstep"),
-        ] {
-            if asked {
-                return Err(AppError::Config(format!(
-                    "{flag} drives the simulated rig, but this run uses the {} D415s on the \
-                     bus: add --cameras sim (rig.cameras = \"sim\")",
-                    up.len()
-                )));
-            }
-        }
         loopback = monitor;
         // Camera ids: the calibration file's, by serial, so a rig that starts with a camera
         // missing keeps its numbering; else the order on the bus.
